@@ -1,0 +1,109 @@
+"""ACPA: asynchronous compensation pixel alignment (SPEC §4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lcps_prep.geometry import apply_transform, invert_transform, project_pinhole
+
+
+def compose_cam_from_lidar(
+    ego_from_lidar: np.ndarray,
+    global_from_ego_t1: np.ndarray,
+    global_from_ego_t2: np.ndarray,
+    ego_from_cam: np.ndarray,
+    compensate: bool = True,
+) -> np.ndarray:
+    """The transform from the LiDAR frame at t1 into camera k at its own timestamp t2.
+
+    Args:
+        ego_from_lidar: (4, 4) float64 LiDAR calibrated_sensor.
+        global_from_ego_t1: (4, 4) float64 ego pose at the LiDAR timestamp t1.
+        global_from_ego_t2: (4, 4) float64 ego pose at the camera timestamp t2.
+        ego_from_cam: (4, 4) float64 camera calibrated_sensor.
+        compensate: False gives the ablation (ego assumed static between t1 and t2).
+
+    Returns:
+        (4, 4) float64 ``cam_from_lidar``.
+    """
+    cam_from_ego = invert_transform(ego_from_cam)
+    if not compensate:
+        return cam_from_ego @ ego_from_lidar
+    ego_t2_from_global = invert_transform(global_from_ego_t2)
+    return (
+        cam_from_ego            # inverse of the camera's calibrated_sensor
+        @ ego_t2_from_global    # inverse of the ego pose at the camera timestamp
+        @ global_from_ego_t1    # ego pose at the LiDAR timestamp
+        @ ego_from_lidar        # the LiDAR's calibrated_sensor
+    )
+
+
+@dataclass(frozen=True)
+class CameraPairs:
+    """The point-pixel pairs of one camera.
+
+    Attributes:
+        point_index: (P,) int32 rows of the input points, ascending.
+        uv: (P, 2) float64 original-image pixels (u right, v down, pixel centres at integers).
+        depth: (P,) float64 camera-frame z, metres, > min_depth.
+    """
+
+    point_index: np.ndarray
+    uv: np.ndarray
+    depth: np.ndarray
+
+
+def align_camera(
+    points_lidar: np.ndarray,
+    cam_from_lidar: np.ndarray,
+    intrinsics: np.ndarray,
+    width: int,
+    height: int,
+    min_depth: float = 1.0,
+) -> CameraPairs:
+    """Project every point into one camera and keep those that land in the image.
+
+    A pair is kept when depth > min_depth (strict) and 0 <= u <= width-1 and 0 <= v <= height-1.
+    No border margin is applied (that is a display choice, not geometry).
+
+    Args:
+        points_lidar: (N, 3) LiDAR frame at t1, metres (float32 or float64; computed in float64).
+        cam_from_lidar: (4, 4) float64 from compose_cam_from_lidar.
+        intrinsics: (3, 3) float64 K in original-image pixels.
+        width, height: original image size, pixels.
+        min_depth: metres.
+
+    Returns:
+        CameraPairs, point indices ascending.
+    """
+    p_cam = apply_transform(cam_from_lidar, points_lidar)
+    depth = p_cam[:, 2]
+    front = depth > min_depth
+    idx = np.flatnonzero(front)
+    uv, _ = project_pinhole(p_cam[idx], intrinsics)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= height - 1)
+    keep = idx[inside]
+    return CameraPairs(point_index=keep.astype(np.int32), uv=uv[inside], depth=depth[keep])
+
+
+def stored_pixel_index(uv: np.ndarray, width: int, height: int, stored_width: int, stored_height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Integer (row, col) in the stored, scaled image for original-image pixel coordinates.
+
+    Uses the align_corners convention: original pixel centre 0 maps to stored 0 and W-1 to w_s-1,
+    so the result is always inside the stored image.
+
+    Args:
+        uv: (P, 2) float original pixels with 0 <= u <= W-1, 0 <= v <= H-1.
+        width, height: original size W, H.
+        stored_width, stored_height: stored size w_s, h_s.
+
+    Returns:
+        row, col: (P,) int32.
+    """
+    sx = (stored_width - 1) / max(width - 1, 1)
+    sy = (stored_height - 1) / max(height - 1, 1)
+    col = np.clip(np.rint(uv[:, 0] * sx), 0, stored_width - 1).astype(np.int32)
+    row = np.clip(np.rint(uv[:, 1] * sy), 0, stored_height - 1).astype(np.int32)
+    return row, col

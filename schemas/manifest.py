@@ -1,0 +1,93 @@
+"""The shard folder's manifest: one JSON file describing everything a reader needs to know."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from schemas.tables import SCHEMA_VERSION, check_schema_version
+
+MANIFEST_NAME = "manifest.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Manifest:
+    """Contents of ``OUT/manifest.json``.
+
+    Attributes:
+        schema_version: "MAJOR.MINOR" of schemas.tables when written.
+        dataset: "nuscenes" or "semantickitti".
+        dataset_version: e.g. "v1.0-mini"; "" for SemanticKITTI.
+        split: official split name used for selection, or None for an explicit scene list.
+        scenes: selected scene (sequence) names, in processing order.
+        compensation: True when ACPA ego-motion compensation was applied ("not needed" for KITTI:
+            recorded as True with ``compensation_note``).
+        image_scale: stored image size / original image size.
+        min_depth: metres; pairs have depth > min_depth.
+        cameras: camera channel names in table order.
+        classes: class vocabulary and label mapping (schemas.classes.*_class_info()).
+        counts: totals: frames, points, pairs, pairs_per_camera, matched_points, matched_points_per_camera.
+        shards: per shard: name, frames, points, pairs, files (table -> {bytes, sha256}).
+        skipped: frames skipped under --on-error skip: lidar_token, scene_name, reason.
+        created_by: tool version, command line, resolved prep config.
+        extra: dataset-specific notes (e.g. compensation_note).
+    """
+
+    schema_version: str
+    dataset: str
+    dataset_version: str
+    split: str | None
+    scenes: list[str]
+    compensation: bool
+    image_scale: float
+    min_depth: float
+    cameras: list[str]
+    classes: dict[str, Any]
+    counts: dict[str, Any]
+    shards: list[dict[str, Any]]
+    skipped: list[dict[str, Any]]
+    created_by: dict[str, Any]
+    extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def to_json(self) -> str:
+        """Deterministic JSON text (sorted keys, 2-space indent, trailing newline)."""
+        return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True) + "\n"
+
+
+def write_manifest(manifest: Manifest, folder: str | os.PathLike) -> Path:
+    """Atomically write ``folder/manifest.json`` (temporary name, then rename)."""
+    path = Path(folder) / MANIFEST_NAME
+    tmp = path.with_name(f".{MANIFEST_NAME}.tmp")
+    tmp.write_text(manifest.to_json())
+    os.replace(tmp, path)
+    return path
+
+
+def read_manifest(folder: str | os.PathLike) -> Manifest:
+    """Read and version-check ``folder/manifest.json``.
+
+    Raises:
+        FileNotFoundError: no manifest (not a shard folder, or the prep run did not finish).
+        SchemaVersionError: written by an incompatible schema major version.
+        ValueError: malformed manifest (names the missing keys).
+    """
+    path = Path(folder) / MANIFEST_NAME
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path}: no shard manifest. Expected a folder written by `lcps-prep` (it writes "
+            f"{MANIFEST_NAME} last, so an interrupted run has none: re-run the same command to resume)."
+        )
+    data = json.loads(path.read_text())
+    check_schema_version(data.get("schema_version", "?"), str(path))
+    names = {f.name for f in dataclasses.fields(Manifest)}
+    required = {f.name for f in dataclasses.fields(Manifest) if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
+    missing = sorted(required - data.keys())
+    if missing:
+        raise ValueError(f"{path}: manifest lacks keys {missing}; re-run `lcps-prep` to rewrite it.")
+    return Manifest(**{k: v for k, v in data.items() if k in names})
+
+
+__all__ = ["Manifest", "read_manifest", "write_manifest", "MANIFEST_NAME", "SCHEMA_VERSION"]
