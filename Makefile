@@ -17,8 +17,13 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+# The main job end to end on a small generated nuScenes-format dataset.
 demo: $(STAMP)
-	$(PY) -m cli.demo --out $(DEMO_DIR)
+	$(VENV)/bin/lcps-prep synth --preset demo --out $(DEMO_DIR)/nuscenes
+	$(VENV)/bin/lcps-prep nuscenes --root $(DEMO_DIR)/nuscenes --version v1.0-mini --split mini_train --out $(DEMO_DIR)/shards/train --workers 2
+	$(VENV)/bin/lcps-prep nuscenes --root $(DEMO_DIR)/nuscenes --version v1.0-mini --split mini_val --out $(DEMO_DIR)/shards/val --workers 2
+	$(VENV)/bin/lcps-prep inspect $(DEMO_DIR)/shards/train
+	$(VENV)/bin/lcps-prep overlay $(DEMO_DIR)/shards/train --frame 0 --out $(DEMO_DIR)/overlay_frame0.png
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

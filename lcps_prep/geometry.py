@@ -50,6 +50,11 @@ def transform_matrix(translation: "np.ndarray | list[float]", rotation_wxyz: "np
     return out
 
 
+def _check_transform(m: np.ndarray, name: str) -> None:
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise ValueError(f"{name}: expected a finite (4, 4) homogeneous transform, got shape {m.shape}.")
+
+
 def invert_transform(target_from_source: np.ndarray) -> np.ndarray:
     """Exact inverse of a rigid 4x4 transform (``source_from_target``).
 
@@ -58,8 +63,15 @@ def invert_transform(target_from_source: np.ndarray) -> np.ndarray:
 
     Returns:
         (4, 4) float64 ``source_from_target``.
+
+    Raises:
+        ValueError: not a finite (4, 4) matrix, or its rotation block is not orthonormal
+            (the transpose would not be its inverse).
     """
     m = np.asarray(target_from_source, dtype=np.float64)
+    _check_transform(m, "invert_transform")
+    if not np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-6) or not np.allclose(m[3], [0, 0, 0, 1]):
+        raise ValueError("invert_transform: the matrix is not rigid (rotation not orthonormal or last row not [0, 0, 0, 1]).")
     rot_t = m[:3, :3].T
     out = np.eye(4, dtype=np.float64)
     out[:3, :3] = rot_t
@@ -76,9 +88,15 @@ def apply_transform(target_from_source: np.ndarray, points: np.ndarray) -> np.nd
 
     Returns:
         (N, 3) float64 points in the target frame.
+
+    Raises:
+        ValueError: the transform is not a finite (4, 4) matrix or the points are not (N, 3).
     """
     p = np.asarray(points, dtype=np.float64)
     m = np.asarray(target_from_source, dtype=np.float64)
+    _check_transform(m, "apply_transform")
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"apply_transform: expected (N, 3) points, got shape {p.shape}; pass points[:, :3].")
     return p @ m[:3, :3].T + m[:3, 3]
 
 
@@ -93,9 +111,17 @@ def project_pinhole(points_cam: np.ndarray, intrinsics: np.ndarray) -> tuple[np.
         uv: (N, 2) float64 pixel coordinates (u right, v down, pixel centres at integers);
             points with z == 0 give inf/nan (callers filter on depth first).
         depth: (N,) float64 camera-frame z, metres.
+
+    Raises:
+        ValueError: points not (N, 3) or intrinsics not (3, 3).
     """
     p = np.asarray(points_cam, dtype=np.float64)
-    uvw = p @ np.asarray(intrinsics, dtype=np.float64).T
+    k = np.asarray(intrinsics, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"project_pinhole: expected (N, 3) camera-frame points, got shape {p.shape}.")
+    if k.shape != (3, 3):
+        raise ValueError(f"project_pinhole: expected a (3, 3) intrinsic matrix, got shape {k.shape}.")
+    uvw = p @ k.T
     depth = p[:, 2].copy()
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = uvw[:, :2] / uvw[:, 2:3]

@@ -1,0 +1,116 @@
+"""`lcps-prep`: dataset -> Parquet shards (nuscenes), shard inspection, overlays, synthetic data.
+
+Never imports torch: the prep stage runs on machines without it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="Offline prep: ACPA alignment into Parquet shards.")
+
+
+def _fail(exc: BaseException) -> None:
+    """User-facing error: the message on stderr, exit code 1, no traceback."""
+    typer.echo(f"lcps-prep: error: {exc}", err=True)
+    raise typer.Exit(code=1)
+
+
+@app.command()
+def nuscenes(
+    root: Path = typer.Option(..., help="nuScenes root (holds <version>/, samples/, lidarseg/, panoptic/)."),
+    version: str = typer.Option("v1.0-mini", help="version folder, e.g. v1.0-trainval."),
+    out: Path = typer.Option(..., help="output shard folder (resumed when it holds a run of the same config)."),
+    split: Optional[str] = typer.Option(None, help="official split, e.g. train, val, mini_train."),
+    scenes: Optional[list[str]] = typer.Option(None, help="explicit scene names (repeat the option); instead of --split."),
+    workers: int = typer.Option(1, min=1, help="worker processes; the output does not depend on it."),
+    image_scale: float = typer.Option(0.4, help="stored image size = round(original * scale)."),
+    min_depth: float = typer.Option(1.0, help="metres; pairs need camera depth > min_depth."),
+    no_compensation: bool = typer.Option(False, "--no-compensation", help="ablation: no ego-motion compensation."),
+    on_error: str = typer.Option("fail", help="fail: stop at a bad frame; skip: record it and go on."),
+    frames_per_shard: int = typer.Option(16, min=1, help="keyframes of one scene per shard file."),
+    jpeg_quality: int = typer.Option(90, help="quality of the re-encoded images."),
+    progress: bool = typer.Option(True, help="progress bar on stderr."),
+) -> None:
+    """Prep a nuScenes version into shards: ACPA pairs for every keyframe and camera, images re-encoded."""
+    from lcps_prep.config import PrepConfig
+    from lcps_prep.prep import run_prep
+    from lcps_prep.prep_manifest import format_summary
+
+    try:
+        config = PrepConfig(
+            dataset="nuscenes", root=str(root), version=version, split=split,
+            scenes=tuple(scenes) if scenes else None, image_scale=image_scale, min_depth=min_depth,
+            compensation=not no_compensation, on_error=on_error, frames_per_shard=frames_per_shard,
+            jpeg_quality=jpeg_quality,
+        )
+        result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress)
+    except (ValueError, OSError) as exc:  # PrepError, SchemaVersionError and missing files are all user-facing
+        _fail(exc)
+    typer.echo(format_summary(result.manifest, result.seconds, result.shards_written, result.shards_reused), err=True)
+    typer.echo(str(result.out))
+
+
+@app.command()
+def inspect(folder: Path = typer.Argument(..., help="shard folder written by lcps-prep.")) -> None:
+    """Schema version, counts, matched-point share per camera, pairs per point, labels, skipped frames."""
+    from lcps_prep.inspect import format_inspection, inspect_shards
+
+    try:
+        report = inspect_shards(folder)
+    except (ValueError, OSError) as exc:
+        _fail(exc)
+    typer.echo(format_inspection(report))
+
+
+@app.command()
+def overlay(
+    folder: Path = typer.Argument(..., help="shard folder written by lcps-prep."),
+    frame: str = typer.Option("0", help="frame position (0-based) or LiDAR token."),
+    out: Path = typer.Option(..., help="PNG to write."),
+) -> None:
+    """Mosaic of a frame's six stored images with its points coloured by depth (and by class if labelled)."""
+    from lcps_prep.overlay import write_overlay
+
+    key: int | str = int(frame) if frame.lstrip("-").isdigit() else frame
+    try:
+        path = write_overlay(folder, key, out)
+    except (ValueError, OSError, KeyError, IndexError) as exc:
+        _fail(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc)
+    typer.echo(str(path))
+
+
+@app.command()
+def synth(
+    out: Path = typer.Option(..., help="root folder of the generated nuScenes-format dataset."),
+    preset: str = typer.Option("test", help="test | demo | full."),
+    seed: Optional[int] = typer.Option(None, help="RNG seed (default: the preset's)."),
+    scenes: Optional[list[str]] = typer.Option(None, help="scene names to generate (repeat the option)."),
+) -> None:
+    """Generate a labelled nuScenes-format dataset (scenes named after official mini-split scenes)."""
+    from lcps_prep.synth import SynthConfig, generate_nuscenes
+
+    try:
+        cfg = SynthConfig.preset(preset)
+        if seed is not None:
+            cfg = dataclasses.replace(cfg, seed=seed)
+        if scenes:
+            cfg = dataclasses.replace(cfg, scenes=tuple(scenes))
+        generate_nuscenes(cfg, out)
+    except (ValueError, OSError) as exc:
+        _fail(exc)
+    typer.echo(str(out))
+
+
+def main() -> None:
+    """Console-script entry point (pyproject: lcps-prep = "cli.prep:main")."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

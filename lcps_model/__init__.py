@@ -1,0 +1,1 @@
+"""Torch side of the LCPS toolkit: model, training targets, losses, post-processing."""

@@ -1,0 +1,173 @@
+"""Model and grid configuration of the LCPS network (SPEC §5), as frozen dataclasses with presets.
+
+Class counts here are defaults for a dataset; the training command replaces them with the class
+block of the shard manifest (``dataclasses.replace(cfg, num_classes=..., thing_classes=...)``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ValueError(msg)
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """Cylindrical voxel grid over (rho, phi, z) in the LiDAR frame.
+
+    Attributes:
+        shape: (R, P, Z) cells along rho, phi and z.
+        rho_range: (min, max) radial distance from the LiDAR z axis, metres.
+        phi_range: (min, max) azimuth ``atan2(y, x)``, radians; the full circle is ``(-pi, pi)``.
+        z_range: (min, max) height in the LiDAR frame, metres.
+
+    Cell ``i`` along an axis spans ``[min + i * size, min + (i + 1) * size)`` with
+    ``size = (max - min) / cells``; points outside the range are clipped into the border cells.
+    """
+
+    shape: tuple[int, int, int] = (480, 360, 32)
+    rho_range: tuple[float, float] = (0.0, 100.0)
+    phi_range: tuple[float, float] = (-math.pi, math.pi)
+    z_range: tuple[float, float] = (-5.0, 3.0)
+
+    def __post_init__(self) -> None:
+        # Lists (from JSON / YAML) become tuples so the frozen config stays hashable.
+        for name in ("shape", "rho_range", "phi_range", "z_range"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        _check(len(self.shape) == 3 and all(isinstance(s, int) and s >= 1 for s in self.shape),
+               f"GridConfig.shape must be three positive ints (R, P, Z); got {self.shape!r}")
+        for name in ("rho_range", "phi_range", "z_range"):
+            lo, hi = getattr(self, name)
+            _check(math.isfinite(lo) and math.isfinite(hi) and lo < hi,
+                   f"GridConfig.{name} must be finite (min, max) with min < max; got {(lo, hi)!r}")
+        _check(self.rho_range[0] >= 0.0,
+               f"GridConfig.rho_range must start at >= 0 m (a radius); got {self.rho_range!r}")
+
+    @property
+    def min_bound(self) -> tuple[float, float, float]:
+        """(rho, phi, z) lower corner of the grid, (metres, radians, metres)."""
+        return (self.rho_range[0], self.phi_range[0], self.z_range[0])
+
+    @property
+    def max_bound(self) -> tuple[float, float, float]:
+        """(rho, phi, z) upper corner of the grid, (metres, radians, metres)."""
+        return (self.rho_range[1], self.phi_range[1], self.z_range[1])
+
+    @property
+    def cell_size(self) -> tuple[float, float, float]:
+        """(rho, phi, z) extent of one cell, (metres, radians, metres)."""
+        return tuple((hi - lo) / n for lo, hi, n in zip(self.min_bound, self.max_bound, self.shape))
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of the LiDAR-only LCPS network.
+
+    Attributes:
+        grid: the cylindrical voxel grid.
+        num_classes: M semantic classes including the ignore class 0.
+        thing_classes: class ids that have instances (used by targets and post-processing).
+        point_mlp: output widths of the point MLP layers (9 -> 64 -> 128 -> 256 -> 256); the last
+            layer has no BN/ReLU and its width is the per-point feature dim used by fusion.
+        voxel_feature_dim: width of the cylinder stream (Linear point_mlp[-1] -> this after the
+            per-voxel max); fusion modules work at this width.
+        backbone_in_dim: width after the compression Linear + ReLU that feeds the backbone
+            (official Cylinder3D: 16).
+        backbone_channels: (context, down1, down2, down3, down4) widths of the Cylinder3D U-Net;
+            official Cylinder3D with init size 32 is (32, 64, 128, 256, 512). The backbone outputs
+            ``2 * backbone_channels[1]`` channels per voxel (128 officially).
+        bev_head_channels: hidden widths of the 3x3 conv layers of each BEV head (center, offset,
+            FOG) before its final 1x1 conv.
+        use_fog: add the FOG head (class-agnostic foreground BEV logit, 1 channel).
+    """
+
+    grid: GridConfig = field(default_factory=GridConfig)
+    num_classes: int = 17
+    thing_classes: tuple[int, ...] = tuple(range(1, 11))
+    point_mlp: tuple[int, ...] = (64, 128, 256, 256)
+    voxel_feature_dim: int = 128
+    backbone_in_dim: int = 16
+    backbone_channels: tuple[int, int, int, int, int] = (32, 64, 128, 256, 512)
+    bev_head_channels: tuple[int, ...] = (128, 128)
+    use_fog: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("thing_classes", "point_mlp", "backbone_channels", "bev_head_channels"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        _check(isinstance(self.grid, GridConfig),
+               f"ModelConfig.grid must be a GridConfig; got {type(self.grid).__name__}")
+        _check(self.num_classes >= 2, f"ModelConfig.num_classes must be >= 2; got {self.num_classes}")
+        _check(all(0 < c < self.num_classes for c in self.thing_classes),
+               f"ModelConfig.thing_classes must lie in [1, {self.num_classes}); got {self.thing_classes}")
+        _check(len(self.point_mlp) >= 1 and all(w >= 1 for w in self.point_mlp),
+               f"ModelConfig.point_mlp must be positive widths; got {self.point_mlp}")
+        _check(len(self.backbone_channels) == 5 and all(c >= 1 for c in self.backbone_channels),
+               f"ModelConfig.backbone_channels must be 5 positive widths; got {self.backbone_channels}")
+        _check(self.voxel_feature_dim >= 1 and self.backbone_in_dim >= 1,
+               "ModelConfig.voxel_feature_dim and backbone_in_dim must be >= 1; got "
+               f"{self.voxel_feature_dim}, {self.backbone_in_dim}")
+        _check(all(c >= 1 for c in self.bev_head_channels),
+               f"ModelConfig.bev_head_channels must be positive widths; got {self.bev_head_channels}")
+
+    @property
+    def point_feature_dim(self) -> int:
+        """Width of the per-point MLP features (256 officially)."""
+        return self.point_mlp[-1]
+
+    @property
+    def backbone_out_dim(self) -> int:
+        """Width of the backbone's per-voxel output features (128 officially)."""
+        return 2 * self.backbone_channels[1]
+
+
+def _nuscenes() -> ModelConfig:
+    return ModelConfig()
+
+
+def _semantickitti() -> ModelConfig:
+    # Official code's KITTI volume: rho [0, 50] m, z [-4, 2] m (the paper says 60 m).
+    grid = GridConfig(rho_range=(0.0, 50.0), z_range=(-4.0, 2.0))
+    return ModelConfig(grid=grid, num_classes=20, thing_classes=tuple(range(1, 9)))
+
+
+def _tiny() -> ModelConfig:
+    # CPU tests and the demo: nuScenes classes and volume, coarse grid, narrow layers.
+    return ModelConfig(
+        grid=GridConfig(shape=(60, 45, 8)),
+        point_mlp=(16, 32, 64, 64),
+        voxel_feature_dim=32,
+        backbone_in_dim=8,
+        backbone_channels=(8, 16, 32, 32, 64),
+        bev_head_channels=(16,),
+    )
+
+
+_PRESETS = {"nuscenes": _nuscenes, "semantickitti": _semantickitti, "tiny": _tiny}
+
+
+def preset_names() -> tuple[str, ...]:
+    """Names accepted by :func:`model_preset`."""
+    return tuple(_PRESETS)
+
+
+def model_preset(name: str) -> ModelConfig:
+    """A named model configuration.
+
+    Args:
+        name: "nuscenes" (480x360x32, rho [0, 100] m, z [-5, 3] m, 17 classes, things 1..10),
+            "semantickitti" (480x360x32, rho [0, 50] m, z [-4, 2] m, 20 classes, things 1..8) or
+            "tiny" (60x45x8, narrow layers, nuScenes classes; for CPU tests and the demo).
+
+    Returns:
+        A new frozen ``ModelConfig``.
+
+    Raises:
+        ValueError: for an unknown name, listing the valid ones.
+    """
+    if name not in _PRESETS:
+        raise ValueError(f"unknown model preset {name!r}; valid presets: {', '.join(_PRESETS)}")
+    return _PRESETS[name]()

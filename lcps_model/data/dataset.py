@@ -1,0 +1,197 @@
+"""Frame-level random access to a shard folder as a torch Dataset.
+
+A frame is read by row group (``frames`` gives each frame's shard file and row group), so a
+``__getitem__`` touches only that frame's bytes, never whole shards. Parquet file handles are opened
+lazily per process, so the dataset pickles cheaply into DataLoader workers.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from torch.utils.data import Dataset
+
+from lcps_model.data.augment import AugmentConfig, augment_frame
+from lcps_model.data.labels import LabelMapper
+from lcps_model.data.sample import FrameSample
+from schemas.manifest import Manifest, read_manifest
+
+_POINT_COLUMNS = ["lidar_token", "x", "y", "z", "intensity", "lidarseg", "panoptic", "raw_label"]
+_PAIR_COLUMNS = ["point_index", "camera", "u", "v"]
+_CAMERA_COLUMNS = ["camera", "width", "height", "image"]
+
+
+class ShardDataset(Dataset):
+    """Frames of one shard folder.
+
+    Args:
+        folder: a folder written by ``lcps-prep`` (manifest.json, frames/, points/, alignment/, cameras/).
+        load_images: decode the camera JPEGs of each frame (off for the LiDAR-only model).
+        load_alignment: read the point-camera pairs (cheap; off gives zero pairs).
+        augment: training augmentation, or None (evaluation). It needs a per-sample seed: index the
+            dataset with ``(frame_index, seed)`` (what ``FrameSampler`` yields).
+
+    Indexing with an int returns the frame unaugmented; ``(index, seed)`` augments it with a
+    ``torch.Generator`` seeded by ``seed`` (so the result does not depend on worker count or order).
+    """
+
+    def __init__(
+        self,
+        folder: str | os.PathLike,
+        load_images: bool = False,
+        load_alignment: bool = True,
+        augment: AugmentConfig | None = None,
+    ) -> None:
+        self.folder = Path(folder)
+        self.manifest: Manifest = read_manifest(self.folder)
+        self.labels = LabelMapper.from_classes(self.manifest.classes, where=str(self.folder / "manifest.json"))
+        self.load_images = load_images
+        self.load_alignment = load_alignment
+        self.augment = augment
+        self.camera_slot = {name: k for k, name in enumerate(self.manifest.cameras)}
+        frames = _read_frames(self.folder)
+        self.tokens: list[str] = frames.column("lidar_token").to_pylist()
+        self.shards: list[str] = frames.column("shard").to_pylist()
+        self.row_groups: list[int] = frames.column("row_group").to_pylist()
+        self.num_points: list[int] = frames.column("num_points").to_pylist()
+        self.scene_names: list[str] = frames.column("scene_name").to_pylist()
+        self._files: dict[tuple[str, str], pq.ParquetFile] = {}
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def __getstate__(self) -> dict:
+        # Open file handles do not cross process boundaries; each worker reopens its own.
+        state = self.__dict__.copy()
+        state["_files"] = {}
+        return state
+
+    def index_of(self, token: str) -> int:
+        """Position of the frame with LiDAR token ``token``."""
+        try:
+            return self.tokens.index(token)
+        except ValueError:
+            raise KeyError(f"{self.folder}: no frame with lidar_token {token!r}.") from None
+
+    def _table(self, table: str, index: int, columns: list[str]) -> pa.Table:
+        key = (table, self.shards[index])
+        if key not in self._files:
+            path = self.folder / table / f"{self.shards[index]}.parquet"
+            if not path.is_file():
+                raise FileNotFoundError(
+                    f"{path}: missing shard file for frame {self.tokens[index]!r}; the shard folder is "
+                    f"incomplete, re-run `lcps-prep` on it."
+                )
+            self._files[key] = pq.ParquetFile(path)
+        pf = self._files[key]
+        present = [c for c in columns if c in pf.schema_arrow.names]
+        return pf.read_row_group(self.row_groups[index], columns=present)
+
+    def __getitem__(self, key: int | tuple[int, int]) -> FrameSample:
+        index, seed = (key, None) if isinstance(key, (int, np.integer)) else (int(key[0]), int(key[1]))
+        if not 0 <= index < len(self):
+            raise IndexError(f"{self.folder}: frame index {index} out of range 0..{len(self) - 1}.")
+        sample = self.read_frame(int(index))
+        if self.augment is not None and seed is not None:
+            sample = augment_frame(sample, self.augment, torch.Generator().manual_seed(seed))
+        return sample
+
+    def read_frame(self, index: int) -> FrameSample:
+        """Read frame ``index`` (no augmentation)."""
+        token = self.tokens[index]
+        where = f"{self.folder} frame {index} ({token})"
+        pts = self._table("points", index, _POINT_COLUMNS)
+        if pts.num_rows != self.num_points[index] or (pts.num_rows and pts.column("lidar_token")[0].as_py() != token):
+            raise ValueError(
+                f"{where}: points row group holds {pts.num_rows} rows (expected {self.num_points[index]} of "
+                f"this token); the frames table and points shard disagree, re-run `lcps-prep`."
+            )
+        xyz = np.stack([pts.column(c).to_numpy() for c in ("x", "y", "z")], axis=1).astype(np.float32)
+        intensity = pts.column("intensity").to_numpy().astype(np.float32)
+        labels = self._labels(pts, where)
+        k = len(self.manifest.cameras)
+        camera_size = np.zeros((k, 2), dtype=np.int64)
+        camera_valid = np.zeros(k, dtype=bool)
+        images = None
+        if self.load_alignment or self.load_images:
+            cams = self._table("cameras", index, _CAMERA_COLUMNS if self.load_images else _CAMERA_COLUMNS[:3])
+            slots = self._slots(cams.column("camera").to_pylist(), where)
+            camera_valid[slots] = True
+            camera_size[slots, 0] = cams.column("width").to_numpy()
+            camera_size[slots, 1] = cams.column("height").to_numpy()
+            if self.load_images:
+                images = _decode_images(cams.column("image").to_pylist(), slots, k, where)
+        if self.load_alignment:
+            pairs = self._table("alignment", index, _PAIR_COLUMNS)
+            pair_point = pairs.column("point_index").to_numpy().astype(np.int64)
+            pair_camera = np.asarray(self._slots(pairs.column("camera").to_pylist(), where), dtype=np.int64)
+            pair_uv = np.stack([pairs.column("u").to_numpy(), pairs.column("v").to_numpy()], axis=1).astype(np.float32)
+            if pair_point.size and (pair_point.min() < 0 or pair_point.max() >= len(xyz)):
+                raise ValueError(f"{where}: alignment point_index outside 0..{len(xyz) - 1}; re-run `lcps-prep`.")
+        else:
+            pair_point = np.zeros(0, dtype=np.int64)
+            pair_camera = np.zeros(0, dtype=np.int64)
+            pair_uv = np.zeros((0, 2), dtype=np.float32)
+        return FrameSample(
+            token=token,
+            xyz=torch.from_numpy(xyz),
+            intensity=torch.from_numpy(intensity),
+            sem=None if labels is None else torch.from_numpy(labels[0]),
+            inst=None if labels is None else torch.from_numpy(labels[1]),
+            pair_point=torch.from_numpy(pair_point),
+            pair_camera=torch.from_numpy(pair_camera),
+            pair_uv=torch.from_numpy(pair_uv.reshape(-1, 2)),
+            camera_size=torch.from_numpy(camera_size),
+            camera_valid=torch.from_numpy(camera_valid),
+            images=None if images is None else torch.from_numpy(images),
+        )
+
+    def _labels(self, pts: pa.Table, where: str) -> tuple[np.ndarray, np.ndarray] | None:
+        def column(name: str) -> np.ndarray | None:
+            if name not in pts.column_names or pts.column(name).null_count == pts.num_rows:
+                return None
+            col = pts.column(name)
+            if col.null_count:
+                raise ValueError(f"{where}: column {name!r} is partly null ({col.null_count} of {pts.num_rows}).")
+            return col.to_numpy()
+
+        if self.labels.label_source == "nuscenes":
+            return self.labels.map_nuscenes(column("panoptic"), column("lidarseg"), where)
+        return self.labels.map_semantickitti(column("raw_label"))
+
+    def _slots(self, names: list[str], where: str) -> list[int]:
+        unknown = sorted(set(names) - self.camera_slot.keys())
+        if unknown:
+            raise ValueError(f"{where}: cameras {unknown} not in the manifest's cameras {self.manifest.cameras}.")
+        return [self.camera_slot[n] for n in names]
+
+
+def _read_frames(folder: Path) -> pa.Table:
+    files = sorted((folder / "frames").glob("*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"{folder / 'frames'}: no frames/*.parquet; not a complete shard folder.")
+    table = pa.concat_tables([pq.read_table(f) for f in files])
+    return table.sort_by("frame_index")
+
+
+def _decode_images(blobs: list[bytes], slots: list[int], k: int, where: str) -> np.ndarray:
+    decoded = []
+    for blob, slot in zip(blobs, slots):
+        bgr = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError(f"{where}: camera slot {slot} image bytes are not a decodable JPEG.")
+        decoded.append(bgr[:, :, ::-1].transpose(2, 0, 1))
+    shapes = {d.shape for d in decoded}
+    if len(shapes) > 1:
+        raise ValueError(f"{where}: stored images differ in size {sorted(shapes)}; expected one size per frame.")
+    shape = decoded[0].shape if decoded else (3, 1, 1)
+    images = np.zeros((k, *shape), dtype=np.uint8)
+    for img, slot in zip(decoded, slots):
+        images[slot] = img
+    return images

@@ -1,0 +1,122 @@
+"""Inference, panoptic post-processing and PQ evaluation of a model over a shard folder (SPEC §7, §8)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+import torch
+from torch import Tensor, nn
+from torch.utils.data import DataLoader, Dataset, Subset
+from tqdm import tqdm
+
+from lcps_model.data.collate import Batch, collate_frames
+from lcps_model.metrics import PanopticEvaluator, PanopticResult
+from lcps_model.postprocess import panoptic_from_predictions
+
+
+@dataclass(frozen=True)
+class PostprocessConfig:
+    """Panoptic grouping (SPEC §7).
+
+    Attributes:
+        threshold: centre heatmap threshold (exclusive).
+        kernel: NMS window in cells (circular in phi).
+        top_k: at most this many centres per frame.
+        fog_threshold: with a FOG head, BEV cells with sigmoid(fog) > this are foreground.
+    """
+
+    threshold: float = 0.1
+    kernel: int = 5
+    top_k: int = 100
+    fog_threshold: float = 0.5
+
+
+@torch.no_grad()
+def predict_batch(net: nn.Module, batch: Batch, thing_classes: tuple[int, ...], ignore_index: int,
+                  post: PostprocessConfig = PostprocessConfig()) -> list[tuple[Tensor, Tensor]]:
+    """Panoptic prediction of every frame of a batch.
+
+    Args:
+        net: LCPSNet in eval mode, on the batch's device.
+        batch: the frames, on the net's device.
+        thing_classes: thing class ids.
+        ignore_index: never predicted; every point gets the best other class (SPEC §9).
+        post: grouping parameters.
+
+    Returns:
+        Per frame, in batch order: (semantic (N_b,) int64, instance (N_b,) int64) on the CPU;
+        instance ids are 1..K per frame, 0 for stuff.
+    """
+    out = net(batch.points)
+    logits = out.point_logits.clone()
+    logits[:, ignore_index] = float("-inf")
+    sem = logits.argmax(dim=1)
+    results = []
+    offsets = batch.offsets.tolist()
+    for b in range(batch.batch_size):
+        rows = slice(offsets[b], offsets[b + 1])
+        fg = None if out.fog is None else torch.sigmoid(out.fog[b, 0]) > post.fog_threshold
+        psem, pinst = panoptic_from_predictions(
+            sem[rows], out.point_grid_index[rows, :2], out.center[b, 0], out.offset[b], thing_classes,
+            fg_mask_bev=fg, threshold=post.threshold, kernel=post.kernel, top_k=post.top_k,
+            void_class=ignore_index,
+        )
+        results.append((psem.cpu(), pinst.cpu()))
+    return results
+
+
+def iterate_predictions(net: nn.Module, dataset: Dataset, device: torch.device, thing_classes: tuple[int, ...],
+                        ignore_index: int, post: PostprocessConfig = PostprocessConfig(), batch_size: int = 2,
+                        workers: int = 0, max_frames: int | None = None, progress: bool = True) -> Iterator:
+    """Yield ``(batch, b, pred_sem, pred_inst)`` for every frame of ``dataset`` (b: row in ``batch``).
+
+    The net is put in eval mode for the pass and its previous mode restored afterwards.
+    """
+    if max_frames is not None:
+        dataset = Subset(dataset, range(min(max_frames, len(dataset))))
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers,
+                        collate_fn=collate_frames)
+    was_training = net.training
+    net.eval()
+    try:
+        for batch in tqdm(loader, desc="eval", unit="batch", disable=not progress, leave=False):
+            batch = batch.to(device)
+            for b, (psem, pinst) in enumerate(predict_batch(net, batch, thing_classes, ignore_index, post)):
+                yield batch, b, psem, pinst
+    finally:
+        net.train(was_training)
+
+
+def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: PostprocessConfig = PostprocessConfig(),
+                     batch_size: int = 2, workers: int = 0, max_frames: int | None = None,
+                     progress: bool = True) -> PanopticResult:
+    """PQ / mIoU of ``net`` over a labelled ShardDataset (no augmentation), nuScenes-devkit protocol.
+
+    Args:
+        net: LCPSNet (unwrapped), on ``device``.
+        dataset: lcps_model.data.ShardDataset with labels; its manifest gives classes and min_points.
+        device: where to run.
+        post: grouping parameters.
+        batch_size, workers: loader settings (results do not depend on them).
+        max_frames: evaluate the first N frames only.
+        progress: show a tqdm bar.
+
+    Returns:
+        The evaluator's PanopticResult.
+
+    Raises:
+        ValueError: the shards have no labels.
+    """
+    classes = dataset.manifest.classes
+    evaluator = PanopticEvaluator.from_class_info(classes)
+    things = tuple(int(t) for t in classes["things"])
+    ignore = int(classes["ignore_index"])
+    for batch, b, psem, pinst in iterate_predictions(net, dataset, device, things, ignore, post, batch_size,
+                                                     workers, max_frames, progress):
+        if batch.sem_labels is None:
+            raise ValueError(f"{dataset.folder}: frame {batch.tokens[b]} has no labels; evaluation needs labelled shards.")
+        rows = slice(int(batch.offsets[b]), int(batch.offsets[b + 1]))
+        evaluator.update(psem.numpy(), pinst.numpy(), batch.sem_labels[rows].cpu().numpy(),
+                         batch.inst_labels[rows].cpu().numpy())
+    return evaluator.compute()

@@ -1,0 +1,96 @@
+"""Checkpoints: everything needed to continue a run exactly, or to rebuild the model for evaluation.
+
+A checkpoint holds the (unwrapped) model weights, optimiser and scheduler state, the position in
+the run (step, epoch, step within the epoch), the best validation PQ, the torch RNG states, and
+the resolved train / model configs and class block. The data order and augmentation need no saved
+generator: the FrameSampler draws both from generators seeded by (seed, epoch), so
+(epoch, step within the epoch) restores them exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from lcps_model.config import GridConfig, ModelConfig
+from lcps_model.network import LCPSNet
+
+CHECKPOINT_FORMAT = 1
+
+
+def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
+    """Atomically write ``state`` (a dict of tensors / plain values) to ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save({"format": CHECKPOINT_FORMAT, **state}, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint written by ``save_checkpoint``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not an LCPS checkpoint, or a format this toolkit does not read.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint file (expected last.pt or best.pt of a run folder).")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as err:  # torch raises several types for a corrupt or foreign file
+        raise ValueError(f"{path}: not a readable torch checkpoint ({err}).") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or "model" not in state:
+        raise ValueError(f"{path}: not an LCPS checkpoint of format {CHECKPOINT_FORMAT} (written by `lcps-train`).")
+    return state
+
+
+def rng_state() -> dict[str, Any]:
+    """Torch CPU (and CUDA, when present) global RNG states (for modules that draw from them)."""
+    state = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def restore_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def model_config_from_dict(data: dict[str, Any]) -> ModelConfig:
+    """Inverse of ``dataclasses.asdict(ModelConfig)`` (lists back to tuples)."""
+    grid = data["grid"]
+    grid = GridConfig(shape=tuple(grid["shape"]), rho_range=tuple(grid["rho_range"]),
+                      phi_range=tuple(grid["phi_range"]), z_range=tuple(grid["z_range"]))
+    rest = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k != "grid"}
+    return ModelConfig(grid=grid, **rest)
+
+
+def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, dict[str, Any]]:
+    """Rebuild the network of a checkpoint in eval mode.
+
+    Returns:
+        (LCPSNet on ``device``, the checkpoint dict).
+    """
+    state = load_checkpoint(path, map_location="cpu")
+    cfg = model_config_from_dict(state["model_config"])
+    net = LCPSNet(cfg)
+    net.load_state_dict(state["model"])
+    return net.to(device).eval(), state
+
+
+def unwrap(net: nn.Module) -> nn.Module:
+    """The module inside a DistributedDataParallel wrapper (or ``net`` itself)."""
+    return net.module if hasattr(net, "module") else net
+
+
+def model_config_dict(cfg: ModelConfig) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)

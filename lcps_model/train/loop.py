@@ -1,0 +1,227 @@
+"""The training loop, top to bottom: data, model, optimiser, resume, steps, validation, checkpoints.
+
+Run folder (written by rank 0 only)::
+
+    RUN/config.json      resolved TrainConfig (plus the shard folders and resolved model config)
+    RUN/metrics.jsonl    one JSON object per line: {"kind": "train" | "val", "step", "epoch", ...}
+    RUN/last.pt          latest checkpoint (every ``checkpoint_every`` steps, epoch end, run end)
+    RUN/best.pt          checkpoint with the best validation PQ so far
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from lcps_model.config import model_preset
+from lcps_model.data.collate import collate_frames
+from lcps_model.data.dataset import ShardDataset
+from lcps_model.data.sampler import FrameSampler
+from lcps_model.evaluate import evaluate_dataset
+from lcps_model.network import LCPSNet
+from lcps_model.train.checkpoint import load_checkpoint, restore_rng_state, rng_state, save_checkpoint, unwrap
+from lcps_model.train.config import TrainConfig
+from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
+from lcps_model.train.schedule import step_decay
+from lcps_model.train.step import forward_loss
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN or infinite; the message names the step and every loss term."""
+
+
+@dataclass
+class TrainResult:
+    """What a finished (or stopped) run reports.
+
+    Attributes:
+        run_dir: the run folder.
+        step: optimiser steps done in total.
+        epoch: completed epochs.
+        best_pq: best validation PQ (fraction), or None without validation.
+        last_loss: loss terms of the last step.
+        seen_tokens: frame tokens this rank trained on in this call, in order.
+    """
+
+    run_dir: Path
+    step: int
+    epoch: int
+    best_pq: float | None
+    last_loss: dict[str, float] = field(default_factory=dict)
+    seen_tokens: list[str] = field(default_factory=list)
+
+
+def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.PathLike,
+          val_folder: str | os.PathLike | None = None, resume: bool = False, device: str = "auto",
+          stop_after_steps: int | None = None, progress: bool = True) -> TrainResult:
+    """Train LCPSNet on a shard folder (DDP when launched by torchrun).
+
+    Args:
+        cfg: the run's configuration (on resume it must equal the saved config.json).
+        train_folder: labelled shard folder.
+        run_dir: run folder (created; with ``resume`` it must hold last.pt).
+        val_folder: labelled shard folder for periodic validation, or None.
+        resume: continue the run in ``run_dir`` exactly where last.pt left it.
+        device: "auto", "cpu", "cuda", "cuda:N".
+        stop_after_steps: stop (and checkpoint) once this many total steps are done, leaving the
+            run resumable; None runs to the end. The schedule still spans the whole run.
+        progress: show tqdm bars (rank 0 only).
+
+    Raises:
+        NonFiniteLossError: a step's loss is NaN / inf on any rank.
+        ValueError / FileNotFoundError: bad shards, config mismatch on resume, missing checkpoint.
+    """
+    run_dir = Path(run_dir)
+    owns_group = not torch.distributed.is_initialized()
+    ctx = init_distributed(device)
+    try:
+        return _train(cfg, Path(train_folder), run_dir, None if val_folder is None else Path(val_folder), resume,
+                      ctx, stop_after_steps, progress and ctx.is_main)
+    finally:
+        if owns_group:
+            shutdown(ctx)
+
+
+def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path | None, resume: bool,
+           ctx: DistContext, stop_after_steps: int | None, progress: bool) -> TrainResult:
+    train_ds = ShardDataset(train_folder, load_images=cfg.load_images,
+                            augment=cfg.augment if cfg.use_augment else None)
+    classes = train_ds.manifest.classes
+    val_ds = None
+    if val_folder is not None:
+        val_ds = ShardDataset(val_folder, load_images=cfg.load_images)
+        if val_ds.manifest.classes["names"] != classes["names"]:
+            raise ValueError(f"{val_folder}: class names differ from the training shards {train_folder}; "
+                             f"validate on shards of the same dataset.")
+    model_cfg = dataclasses.replace(model_preset(cfg.model), num_classes=len(classes["names"]),
+                                    thing_classes=tuple(int(t) for t in classes["things"]))
+    loss_cfg = dataclasses.replace(cfg.loss, ignore_index=int(classes["ignore_index"]))
+
+    # Weight init draws from the global RNG: seed it inside a fork so the caller's state is untouched.
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        net = LCPSNet(model_cfg)
+    net = wrap_model(net.to(ctx.device), ctx, cfg.sync_bn)
+    optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sampler = FrameSampler(len(train_ds), ctx.world_size, ctx.rank, shuffle=True, seed=cfg.seed)
+    steps_per_epoch = math.ceil(sampler.num_samples / cfg.batch_size)
+    total_steps = cfg.max_steps if cfg.max_steps is not None else cfg.epochs * steps_per_epoch
+    scheduler = step_decay(optimizer, total_steps, cfg.lr_decay_at, cfg.lr_decay_factor)
+
+    resolved = {"train": cfg.to_dict(), "model": dataclasses.asdict(model_cfg), "train_shards": str(train_folder),
+                "val_shards": None if val_folder is None else str(val_folder), "world_size": ctx.world_size,
+                "total_steps": total_steps, "steps_per_epoch": steps_per_epoch}
+    step = epoch = step_in_epoch = 0
+    best_pq: float | None = None
+    if resume:
+        state = load_checkpoint(run_dir / "last.pt", map_location=ctx.device)
+        if state["train_config"] != cfg.to_dict():
+            raise ValueError(f"{run_dir / 'last.pt'}: the run was trained with another configuration; resume "
+                             f"with the run's own config.json (differences are not allowed on resume).")
+        unwrap(net).load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        step, epoch, step_in_epoch, best_pq = state["step"], state["epoch"], state["step_in_epoch"], state["best_pq"]
+        restore_rng_state(state["rng"])
+    elif ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if (run_dir / "last.pt").exists():
+            raise FileExistsError(f"{run_dir}: already holds a run (last.pt); pass --resume to continue it "
+                                  f"or choose another --out folder.")
+        (run_dir / "config.json").write_text(json.dumps(resolved, indent=2, sort_keys=True) + "\n")
+
+    def state() -> dict:
+        return {"model": unwrap(net).state_dict(), "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(), "step": step, "epoch": epoch, "step_in_epoch": step_in_epoch,
+                "best_pq": best_pq, "rng": rng_state(), "train_config": cfg.to_dict(),
+                "model_config": dataclasses.asdict(model_cfg), "classes": classes}
+
+    def checkpoint(name: str) -> None:
+        if ctx.is_main:
+            save_checkpoint(run_dir / name, state())
+        barrier(ctx)
+
+    def log(record: dict) -> None:
+        if ctx.is_main:
+            with open(run_dir / "metrics.jsonl", "a") as f:
+                f.write(json.dumps(record, sort_keys=True) + "\n")
+
+    def validate() -> None:
+        nonlocal best_pq
+        if val_ds is None:
+            return
+        if ctx.is_main:
+            result = evaluate_dataset(unwrap(net), val_ds, ctx.device, cfg.postprocess, cfg.batch_size,
+                                      cfg.workers, cfg.max_val_frames, progress)
+            log({"kind": "val", "step": step, "epoch": epoch, **result.to_json_dict()})
+            if best_pq is None or result.pq > best_pq:
+                best_pq = float(result.pq)
+                save_checkpoint(run_dir / "best.pt", state())
+        barrier(ctx)
+
+    end = total_steps if stop_after_steps is None else min(total_steps, stop_after_steps)
+    result = TrainResult(run_dir=run_dir, step=step, epoch=epoch, best_pq=best_pq)
+    bar = tqdm(total=total_steps, initial=step, desc="train", unit="step", disable=not progress)
+    last_val_step = -1
+    net.train()
+    while step < end:
+        sampler.set_epoch(epoch)
+        sampler.skip(step_in_epoch * cfg.batch_size)
+        loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers,
+                            collate_fn=collate_frames, pin_memory=ctx.device.type == "cuda",
+                            generator=torch.Generator().manual_seed(cfg.seed))
+        tic = time.perf_counter()
+        for batch in loader:
+            result.seen_tokens.extend(batch.tokens)
+            batch = batch.to(ctx.device, non_blocking=True)
+            terms, _ = forward_loss(net, batch, model_cfg, loss_cfg)
+            if all_reduce_max(0.0 if bool(torch.isfinite(terms.total)) else 1.0, ctx) > 0:
+                raise NonFiniteLossError(
+                    f"step {step + 1} (epoch {epoch}): loss is not finite on at least one rank; terms on rank "
+                    f"{ctx.rank}: {terms.as_dict()}. Lower the learning rate (--lr), set grad_clip "
+                    f"(--set grad_clip=10), or check the shards for bad points; last.pt holds the last good state.")
+            optimizer.zero_grad(set_to_none=True)
+            terms.total.backward()
+            if cfg.grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
+            optimizer.step()
+            scheduler.step()
+            step += 1
+            step_in_epoch += 1
+            result.last_loss = terms.as_dict()
+            bar.update(1)
+            bar.set_postfix(loss=f"{result.last_loss['total']:.3f}")
+            if step % cfg.log_every == 0:
+                toc = time.perf_counter()
+                log({"kind": "train", "step": step, "epoch": epoch, "lr": scheduler.get_last_lr()[0],
+                     "loss": result.last_loss, "frames_per_s": len(batch.tokens) * ctx.world_size / max(toc - tic, 1e-9)})
+            tic = time.perf_counter()
+            if cfg.val_every_steps is not None and step % cfg.val_every_steps == 0:
+                validate()
+                last_val_step = step
+            if step % cfg.checkpoint_every == 0:
+                checkpoint("last.pt")
+            if step >= end:
+                break
+        if step_in_epoch >= steps_per_epoch:
+            epoch += 1
+            step_in_epoch = 0
+            if cfg.val_every_steps is None and last_val_step != step:
+                validate()
+                last_val_step = step
+            checkpoint("last.pt")
+    if step >= total_steps and last_val_step != step:
+        validate()
+    checkpoint("last.pt")
+    bar.close()
+    result.step, result.epoch, result.best_pq = step, epoch, best_pq
+    return result

@@ -1,0 +1,70 @@
+"""One forward pass with its training targets and loss terms (shared by training and overfit runs)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from lcps_model.config import GridConfig, ModelConfig
+from lcps_model.data.collate import Batch
+from lcps_model.losses import LossConfig, LossTerms, panoptic_loss
+from lcps_model.network import NetOutput
+from lcps_model.targets import bev_instance_targets, voxel_labels
+
+
+def rho_phi_cells(xyz: Tensor, grid: GridConfig) -> Tensor:
+    """Continuous BEV cell coordinates of points.
+
+    Args:
+        xyz: (N, 3) float32, LiDAR frame, metres.
+        grid: the cylindrical grid.
+
+    Returns:
+        (N, 2) float32 (rho, phi) in cell units: ``(value - min) / cell_size``, clipped into
+        ``[0, R) x [0, P)`` like the voxelisation clips out-of-range points into border cells.
+    """
+    p = xyz.double()
+    rho = torch.sqrt(p[:, 0] ** 2 + p[:, 1] ** 2)
+    phi = torch.atan2(p[:, 1], p[:, 0])
+    size = grid.cell_size
+    r = ((rho - grid.rho_range[0]) / size[0]).clamp(0.0, math.nextafter(grid.shape[0], 0.0))
+    a = ((phi - grid.phi_range[0]) / size[1]).clamp(0.0, math.nextafter(grid.shape[1], 0.0))
+    return torch.stack([r, a], dim=1).float()
+
+
+def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg: LossConfig) -> tuple[LossTerms, NetOutput]:
+    """Run ``net`` on a labelled batch and compute every loss term (SPEC §6).
+
+    Args:
+        net: LCPSNet (or its DDP wrapper); called as ``net(batch.points)``.
+        batch: a labelled batch on the net's device.
+        model_cfg: grid and thing classes used for the targets.
+        loss_cfg: weights and masks.
+
+    Returns:
+        (loss terms, raw network output).
+
+    Raises:
+        ValueError: the batch has no labels.
+    """
+    if batch.sem_labels is None or batch.inst_labels is None:
+        raise ValueError(f"frames {batch.tokens} have no labels; training needs labelled shards.")
+    out: NetOutput = net(batch.points)
+    sem_voxel = voxel_labels(out.point_voxel, batch.sem_labels, out.voxel_logits.shape[0], model_cfg.num_classes,
+                             ignore_index=loss_cfg.ignore_index)
+    things = torch.tensor(model_cfg.thing_classes, dtype=torch.int64, device=batch.sem_labels.device)
+    grid = model_cfg.grid
+    targets = bev_instance_targets(
+        rho_phi_cells(batch.points.xyz, grid),
+        out.point_grid_index[:, :2],
+        batch.points.batch_index,
+        batch.inst_labels,
+        torch.isin(batch.sem_labels, things),
+        batch.batch_size,
+        (grid.shape[0], grid.shape[1]),
+    )
+    terms = panoptic_loss(out.voxel_logits, sem_voxel, out.center, out.offset, targets, fog_logits=out.fog,
+                          config=loss_cfg)
+    return terms, out

@@ -1,0 +1,96 @@
+"""Configuration of one prep run (what `lcps-prep nuscenes ...` resolves its options into)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from typing import Any
+
+from lcps_prep.errors import PrepError
+
+ON_ERROR_CHOICES = ("fail", "skip")
+
+
+@dataclass(frozen=True)
+class PrepConfig:
+    """Everything that decides the content of a shard folder.
+
+    Execution details that must not change the output (number of workers, progress bar) are
+    deliberately not part of it, so the output is byte-identical for any of them.
+
+    Attributes:
+        dataset: "nuscenes".
+        root: dataset root folder (absolute after ``resolved()``).
+        version: dataset version folder, e.g. "v1.0-mini".
+        split: official split name (e.g. "mini_train"), or None with an explicit ``scenes`` list
+            (both None: every scene of the version).
+        scenes: explicit scene names, or None.
+        image_scale: stored image size = round(original * image_scale), in (0, 1].
+        min_depth: metres; a pair needs camera-frame depth > min_depth.
+        compensation: apply ACPA ego-motion compensation (False: the ablation).
+        on_error: "fail" stops at the first unusable frame; "skip" records it and goes on.
+        frames_per_shard: at most this many consecutive keyframes of one scene per shard.
+        jpeg_quality: quality of the re-encoded images, 1..100.
+    """
+
+    dataset: str = "nuscenes"
+    root: str = ""
+    version: str = "v1.0-mini"
+    split: str | None = None
+    scenes: tuple[str, ...] | None = None
+    image_scale: float = 0.4
+    min_depth: float = 1.0
+    compensation: bool = True
+    on_error: str = "fail"
+    frames_per_shard: int = 16
+    jpeg_quality: int = 90
+
+    def __post_init__(self) -> None:
+        if self.split is not None and self.scenes is not None:
+            raise PrepError(f"choose either a split ({self.split!r}) or a scene list ({list(self.scenes)}), not both.")
+        if not (0.0 < float(self.image_scale) <= 1.0):
+            raise PrepError(f"image_scale must be in (0, 1], got {self.image_scale}; 0.4 gives 640x360 for nuScenes.")
+        if not (float(self.min_depth) >= 0.0):
+            raise PrepError(f"min_depth must be >= 0 metres, got {self.min_depth}.")
+        if self.on_error not in ON_ERROR_CHOICES:
+            raise PrepError(f"on_error must be one of {ON_ERROR_CHOICES}, got {self.on_error!r}.")
+        if int(self.frames_per_shard) < 1:
+            raise PrepError(f"frames_per_shard must be >= 1, got {self.frames_per_shard}.")
+        if not (1 <= int(self.jpeg_quality) <= 100):
+            raise PrepError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}.")
+
+    def resolved(self) -> "PrepConfig":
+        """A copy with an absolute, normalised root and a tuple scene list."""
+        scenes = tuple(self.scenes) if self.scenes is not None else None
+        return dataclasses.replace(self, root=os.path.abspath(os.fspath(self.root)), scenes=scenes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (scenes as a list)."""
+        d = dataclasses.asdict(self)
+        d["scenes"] = list(self.scenes) if self.scenes is not None else None
+        return d
+
+    def identity(self) -> dict[str, Any]:
+        """The fields an existing output must match to be resumed.
+
+        ``on_error`` is excluded so a run that failed can be resumed with ``--on-error skip``.
+        """
+        d = self.to_dict()
+        d.pop("on_error")
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "PrepConfig":
+        """Inverse of ``to_dict`` (unknown keys are an error naming them)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise PrepError(f"prep config has unknown keys {unknown}; expected a subset of {sorted(names)}.")
+        data = dict(data)
+        if data.get("scenes") is not None:
+            data["scenes"] = tuple(data["scenes"])
+        return cls(**data)
+
+
+__all__ = ["PrepConfig", "ON_ERROR_CHOICES"]

@@ -1,0 +1,215 @@
+"""One LiDAR keyframe -> its rows of the four shard tables (ACPA alignment and stored images)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from lcps_prep.acpa import CameraPairs, align_camera, compose_cam_from_lidar, stored_pixel_index
+from lcps_prep.config import PrepConfig
+from lcps_prep.errors import PrepError
+from lcps_prep.images import rescale_image_file
+from lcps_prep.records import CameraRecord, LidarFrame
+from schemas.tables import alignment_schema, cameras_schema, points_schema
+
+
+@dataclass(frozen=True)
+class CameraAlignment:
+    """ACPA result of one camera of a frame.
+
+    Attributes:
+        camera: the camera record.
+        cam_from_lidar: (4, 4) float64 transform used (composed or the dataset's override).
+        pairs: the kept point-pixel pairs.
+    """
+
+    camera: CameraRecord
+    cam_from_lidar: np.ndarray
+    pairs: CameraPairs
+
+
+@dataclass(frozen=True)
+class StoredImage:
+    """A re-encoded camera image: JPEG bytes and the stored size in pixels."""
+
+    data: bytes
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class FrameTables:
+    """A frame's rows of the points, alignment and cameras tables, plus its frames-table values.
+
+    Attributes:
+        frame: the source frame's identity and poses (points are not kept here).
+        points, alignment, cameras: Arrow tables with schemas.tables schemas.
+        matched_points: points with at least one pair.
+        pairs_per_camera, matched_per_camera: camera -> pairs (= matched points of that camera).
+    """
+
+    lidar_token: str
+    sample_token: str
+    scene_name: str
+    timestamp: int
+    global_from_lidar: np.ndarray
+    points: pa.Table
+    alignment: pa.Table
+    cameras: pa.Table
+    matched_points: int
+    pairs_per_camera: dict[str, int]
+
+    def frames_row(self, frame_index: int, shard: str, row_group: int) -> dict:
+        """The frame's row of the frames table (schemas.tables.frames_schema order)."""
+        return {
+            "lidar_token": self.lidar_token,
+            "sample_token": self.sample_token,
+            "scene_name": self.scene_name,
+            "frame_index": frame_index,
+            "timestamp": self.timestamp,
+            "num_points": self.points.num_rows,
+            "num_pairs": self.alignment.num_rows,
+            "num_cameras": self.cameras.num_rows,
+            "global_from_lidar": self.global_from_lidar.reshape(16).tolist(),
+            "shard": shard,
+            "row_group": row_group,
+        }
+
+
+def check_frame(frame: LidarFrame) -> None:
+    """Raise PrepError unless the frame's arrays have the documented shapes and dtypes."""
+    pts = frame.points
+    if not (isinstance(pts, np.ndarray) and pts.ndim == 2 and pts.shape[1] == 5 and pts.dtype == np.float32):
+        got = f"{pts.dtype} {pts.shape}" if isinstance(pts, np.ndarray) else type(pts).__name__
+        raise PrepError(f"frame {frame.lidar_token}: points must be (N, 5) float32 x,y,z,intensity,ring; got {got}.")
+    n = pts.shape[0]
+    for name, dtype in (("lidarseg", np.uint8), ("panoptic", np.uint16), ("raw_label", np.uint32)):
+        arr = getattr(frame, name)
+        if arr is not None and (arr.shape != (n,) or arr.dtype != dtype):
+            raise PrepError(
+                f"frame {frame.lidar_token}: {name} must be ({n},) {np.dtype(dtype).name} to match the points; "
+                f"got {arr.dtype} {arr.shape}. The label file does not belong to this scan."
+            )
+    if not frame.cameras:
+        raise PrepError(f"frame {frame.lidar_token}: no camera records; every keyframe needs its camera images.")
+
+
+def align_frame(frame: LidarFrame, config: PrepConfig) -> list[CameraAlignment]:
+    """ACPA for every camera of a frame (SPEC §4); a point keeps its pairs in several cameras.
+
+    Returns:
+        One CameraAlignment per camera, in the frame's camera order.
+    """
+    xyz = frame.points[:, :3]
+    out = []
+    for cam in frame.cameras:
+        if cam.cam_from_lidar_override is not None:
+            cam_from_lidar = np.asarray(cam.cam_from_lidar_override, dtype=np.float64)
+        else:
+            cam_from_lidar = compose_cam_from_lidar(
+                frame.ego_from_lidar, frame.global_from_ego, cam.global_from_ego, cam.ego_from_cam, config.compensation
+            )
+        pairs = align_camera(xyz, cam_from_lidar, cam.intrinsics, cam.width, cam.height, config.min_depth)
+        out.append(CameraAlignment(camera=cam, cam_from_lidar=cam_from_lidar, pairs=pairs))
+    return out
+
+
+def encode_images(frame: LidarFrame, config: PrepConfig) -> list[StoredImage]:
+    """Decode, resize (INTER_AREA) and re-encode every camera image of a frame, in camera order."""
+    images = []
+    for cam in frame.cameras:
+        data, w_s, h_s = rescale_image_file(cam.image_path, cam.width, cam.height, config.image_scale, config.jpeg_quality)
+        images.append(StoredImage(data=data, width=w_s, height=h_s))
+    return images
+
+
+def _label_column(values: np.ndarray | None, n: int, type_: pa.DataType) -> pa.Array:
+    return pa.nulls(n, type=type_) if values is None else pa.array(values, type=type_)
+
+
+def build_tables(frame: LidarFrame, alignments: list[CameraAlignment], images: list[StoredImage], config: PrepConfig) -> FrameTables:
+    """Assemble the frame's Arrow rows from its ACPA result and stored images.
+
+    Points are copied bit for bit from the source array; labels are null when the frame has none.
+    """
+    pts = frame.points
+    n = pts.shape[0]
+    token = frame.lidar_token
+    points = pa.Table.from_arrays(
+        [
+            pa.array(np.full(n, token, dtype=object), type=pa.string()),
+            pa.array(np.arange(n, dtype=np.int32)),
+            *[pa.array(np.ascontiguousarray(pts[:, c])) for c in range(5)],
+            _label_column(frame.lidarseg, n, pa.uint8()),
+            _label_column(frame.panoptic, n, pa.uint16()),
+            _label_column(frame.raw_label, n, pa.uint32()),
+        ],
+        schema=points_schema,
+    )
+
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("point_index", "camera", "u", "v", "depth", "row", "col")}
+    pairs_per_camera: dict[str, int] = {}
+    seen = np.zeros(n, dtype=bool)
+    for al, img in zip(alignments, images):
+        p, cam = al.pairs, al.camera
+        row, col = stored_pixel_index(p.uv, cam.width, cam.height, img.width, img.height)
+        cols["point_index"].append(p.point_index.astype(np.int32))
+        cols["camera"].append(np.full(p.point_index.size, cam.channel, dtype=object))
+        cols["u"].append(p.uv[:, 0].astype(np.float32))
+        cols["v"].append(p.uv[:, 1].astype(np.float32))
+        cols["depth"].append(p.depth.astype(np.float32))
+        cols["row"].append(row)
+        cols["col"].append(col)
+        pairs_per_camera[cam.channel] = int(p.point_index.size)
+        seen[p.point_index] = True
+    num_pairs = sum(pairs_per_camera.values())
+    alignment = pa.Table.from_arrays(
+        [pa.array(np.full(num_pairs, token, dtype=object), type=pa.string())]
+        + [pa.array(np.concatenate(cols[f.name]), type=f.type) for f in alignment_schema if f.name != "lidar_token"],
+        schema=alignment_schema,
+    )
+
+    cams = [al.camera for al in alignments]
+    cameras = pa.Table.from_pylist(
+        [
+            {
+                "lidar_token": token,
+                "camera": cam.channel,
+                "camera_token": cam.token,
+                "timestamp": int(cam.timestamp),
+                "width": int(cam.width),
+                "height": int(cam.height),
+                "intrinsics": np.asarray(cam.intrinsics, dtype=np.float64).reshape(9).tolist(),
+                "cam_from_lidar": al.cam_from_lidar.reshape(16).tolist(),
+                "image_scale": float(config.image_scale),
+                "image_width": img.width,
+                "image_height": img.height,
+                "image": img.data,
+            }
+            for cam, al, img in zip(cams, alignments, images)
+        ],
+        schema=cameras_schema,
+    )
+    return FrameTables(
+        lidar_token=token,
+        sample_token=frame.sample_token,
+        scene_name=frame.scene_name,
+        timestamp=int(frame.timestamp),
+        global_from_lidar=np.asarray(frame.global_from_ego, dtype=np.float64) @ np.asarray(frame.ego_from_lidar, dtype=np.float64),
+        points=points,
+        alignment=alignment,
+        cameras=cameras,
+        matched_points=int(seen.sum()),
+        pairs_per_camera=pairs_per_camera,
+    )
+
+
+def frame_tables(frame: LidarFrame, config: PrepConfig) -> FrameTables:
+    """check_frame, align_frame, encode_images and build_tables in one call."""
+    check_frame(frame)
+    return build_tables(frame, align_frame(frame, config), encode_images(frame, config), config)
+
+
+__all__ = ["CameraAlignment", "StoredImage", "FrameTables", "check_frame", "align_frame", "encode_images", "build_tables", "frame_tables"]

@@ -1,0 +1,95 @@
+"""Camera image decode, resize and re-encode for the shards.
+
+OpenCV works in BGR channel order; a JPEG file stores YCbCr and every standard decoder returns the
+same colours from it, so images go from file to stored JPEG without an RGB round trip.
+"""
+
+from __future__ import annotations
+
+import os
+
+import cv2
+import numpy as np
+
+from lcps_prep.errors import PrepError
+
+
+def stored_size(width: int, height: int, scale: float) -> tuple[int, int]:
+    """Stored image size for an original size and a scale.
+
+    Args:
+        width, height: original size, pixels.
+        scale: in (0, 1].
+
+    Returns:
+        (stored_width, stored_height) = (round(W * s), round(H * s)), each at least 1.
+    """
+    return max(1, int(round(width * scale))), max(1, int(round(height * scale)))
+
+
+def read_image_bgr(path: str | os.PathLike) -> np.ndarray:
+    """Decode a JPEG/PNG file.
+
+    Returns:
+        (H, W, 3) uint8, BGR channel order (OpenCV's).
+
+    Raises:
+        PrepError: missing or undecodable file.
+    """
+    try:
+        data = np.fromfile(os.fspath(path), dtype=np.uint8)
+    except OSError as exc:
+        raise PrepError(f"{path}: cannot read camera image ({exc.strerror}); check the dataset root and version.") from None
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if image is None:
+        raise PrepError(f"{path}: not a decodable JPEG/PNG image ({data.size} bytes); re-download the file.")
+    return image
+
+
+def decode_jpeg_rgb(data: bytes) -> np.ndarray:
+    """Decode stored image bytes (as in the cameras table's ``image`` column).
+
+    Returns:
+        (h_s, w_s, 3) uint8 RGB.
+    """
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"stored image of {len(data)} bytes is not a decodable JPEG; the shard is damaged, re-run lcps-prep.")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def rescale_image_file(
+    path: str | os.PathLike, width: int, height: int, scale: float, quality: int = 90
+) -> tuple[bytes, int, int]:
+    """Decode an image file, resize it to the stored size (INTER_AREA) and re-encode it as JPEG.
+
+    The output bytes are a deterministic function of the input file, scale and quality.
+
+    Args:
+        path: camera image file.
+        width, height: the size the dataset records for it, pixels (checked against the file).
+        scale: stored size = round(original * scale).
+        quality: JPEG quality 1..100.
+
+    Returns:
+        (jpeg_bytes, stored_width, stored_height).
+
+    Raises:
+        PrepError: unreadable file, or its size differs from the recorded one.
+    """
+    image = read_image_bgr(path)
+    if image.shape[:2] != (height, width):
+        raise PrepError(
+            f"{path}: image is {image.shape[1]}x{image.shape[0]} but the dataset records {width}x{height}; "
+            f"the calibration would not match it. Check that the file belongs to this dataset version."
+        )
+    w_s, h_s = stored_size(width, height, scale)
+    if (w_s, h_s) != (width, height):
+        image = cv2.resize(image, (w_s, h_s), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise PrepError(f"{path}: JPEG encoding of the {w_s}x{h_s} image failed.")
+    return buf.tobytes(), w_s, h_s
+
+
+__all__ = ["stored_size", "read_image_bgr", "decode_jpeg_rgb", "rescale_image_file"]

@@ -1,0 +1,99 @@
+"""`lcps-prep inspect`: what a shard folder holds, computed from the shards themselves."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from schemas.reader import ShardReader
+
+PAIRS_BINS = ("0", "1", "2", "3+")
+
+
+def inspect_shards(folder: str | os.PathLike) -> dict[str, Any]:
+    """Statistics of a shard folder, reading only the needed columns of each shard file.
+
+    Returns:
+        dict with schema_version, dataset, dataset_version, counts (frames, points, pairs,
+        matched_points), matched_share_per_camera (camera -> matched points / points),
+        pairs_per_point (histogram over PAIRS_BINS), label_histogram (challenge class name ->
+        points, or None without labels), skipped (manifest list).
+    """
+    reader = ShardReader(folder)
+    m = reader.manifest
+    folder = Path(folder)
+    pairs_hist = np.zeros(len(PAIRS_BINS), dtype=np.int64)
+    per_camera: dict[str, int] = {c: 0 for c in m.cameras}
+    names = m.classes.get("names", [])
+    lut = m.classes.get("general_to_challenge")
+    label_hist = np.zeros(max(len(names), 1), dtype=np.int64)
+    labelled = lut is not None
+    points = pairs = matched = 0
+    for shard in m.shards:
+        name = shard["name"]
+        alignment = pq.ParquetFile(folder / "alignment" / f"{name}.parquet")
+        pts = pq.read_table(folder / "points" / f"{name}.parquet", columns=["lidarseg"])
+        n = pq.read_table(folder / "frames" / f"{name}.parquet", columns=["num_points"]).column("num_points").to_pylist()
+        for rg, num_points in enumerate(n):  # row group rg of every table is frame rg of the shard
+            al = alignment.read_row_group(rg, columns=["point_index", "camera"])
+            counts = np.bincount(al.column("point_index").to_numpy(), minlength=num_points)
+            pairs_hist += np.bincount(np.minimum(counts, 3), minlength=4)
+            cams, k = np.unique(np.asarray(al.column("camera").to_pylist(), dtype=object), return_counts=True)
+            for c, kk in zip(cams.tolist(), k.tolist()):
+                per_camera[c] = per_camera.get(c, 0) + kk
+            points += num_points
+            pairs += al.num_rows
+            matched += int((counts > 0).sum())
+        seg = pts.column("lidarseg")
+        if labelled and pts.num_rows and seg.null_count == 0:
+            cls = np.asarray(lut, dtype=np.int64)[seg.to_numpy().astype(np.int64)]
+            label_hist += np.bincount(cls, minlength=len(label_hist))[: len(label_hist)]
+        elif pts.num_rows:
+            labelled = False
+    share = {c: (v / points if points else 0.0) for c, v in per_camera.items()}
+    return {
+        "folder": str(folder),
+        "schema_version": m.schema_version,
+        "dataset": m.dataset,
+        "dataset_version": m.dataset_version,
+        "split": m.split,
+        "scenes": list(m.scenes),
+        "compensation": m.compensation,
+        "image_scale": m.image_scale,
+        "counts": {"frames": len(reader), "points": points, "pairs": pairs, "matched_points": matched, "shards": len(m.shards)},
+        "matched_share_per_camera": share,
+        "pairs_per_point": dict(zip(PAIRS_BINS, pairs_hist.tolist())),
+        "label_histogram": dict(zip(names, label_hist.tolist())) if labelled else None,
+        "skipped": list(m.skipped),
+    }
+
+
+def format_inspection(report: dict[str, Any]) -> str:
+    """Plain-text rendering of inspect_shards' report."""
+    c = report["counts"]
+    pts = max(c["points"], 1)
+    lines = [
+        f"{report['folder']}: schema {report['schema_version']}, {report['dataset']} {report['dataset_version']}, "
+        f"split {report['split']}, {len(report['scenes'])} scene(s), compensation {report['compensation']}, "
+        f"image scale {report['image_scale']}",
+        f"frames {c['frames']}  shards {c['shards']}  points {c['points']}  pairs {c['pairs']}  "
+        f"matched points {c['matched_points']} ({100.0 * c['matched_points'] / pts:.1f} %)",
+        "matched-point share per camera:",
+        *[f"  {cam:<16} {100.0 * s:5.1f} %" for cam, s in report["matched_share_per_camera"].items()],
+        "pairs per point: " + "  ".join(f"{k}: {v} ({100.0 * v / pts:.1f} %)" for k, v in report["pairs_per_point"].items()),
+    ]
+    if report["label_histogram"] is None:
+        lines.append("labels: none")
+    else:
+        lines.append("label histogram (challenge classes):")
+        lines += [f"  {name:<22} {k:>10} ({100.0 * k / pts:5.1f} %)" for name, k in report["label_histogram"].items()]
+    lines.append(f"skipped frames: {len(report['skipped'])}")
+    lines += [f"  {s['scene_name']} {s['lidar_token']}: {s['reason']}" for s in report["skipped"]]
+    return "\n".join(lines)
+
+
+__all__ = ["PAIRS_BINS", "inspect_shards", "format_inspection"]

@@ -1,0 +1,220 @@
+"""The prep pipeline: dataset reader -> ACPA + stored images -> Parquet shards + manifest.
+
+The shard plan is a pure function of the keyframe list (runs of at most ``frames_per_shard``
+consecutive keyframes of one scene), and every shard is written by one deterministic function of
+its frames, so the output is byte-identical for any number of worker processes and a re-run resumes
+an interrupted one (see shard_writer for the completion records).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Protocol, Sequence
+
+from tqdm import tqdm
+
+from lcps_prep.config import PrepConfig
+from lcps_prep.errors import PrepError
+from lcps_prep.frame_rows import frame_tables
+from lcps_prep.prep_manifest import build_manifest
+from lcps_prep.records import FrameRef, LidarFrame
+from lcps_prep.shard_writer import (
+    PROGRESS_DIR, load_completed, progress_path, remove_temporaries, shard_name, table_path, write_shard, write_text_atomic,
+)
+from schemas.manifest import MANIFEST_NAME, Manifest, write_manifest
+from schemas.tables import TABLES
+
+CONFIG_RECORD = "config.json"
+"""``OUT/_progress/config.json``: the identity of the run that owns the folder."""
+
+
+class FrameReader(Protocol):
+    """What run_prep needs from a dataset reader (lcps_prep.nuscenes.NuScenesReader provides it)."""
+
+    cameras: Sequence[str]
+
+    def select_scenes(self, split: str | None = None, scenes: Sequence[str] | None = None) -> list[str]: ...
+    def keyframes(self, scene_names: Sequence[str]) -> list[FrameRef]: ...
+    def load_frame(self, lidar_token: str) -> LidarFrame: ...
+
+
+@dataclass(frozen=True)
+class ShardPlan:
+    """One shard to write: consecutive keyframes of one scene.
+
+    Attributes:
+        name: file stem, e.g. "part-00003".
+        first_index: position of its first frame in the run's keyframe list.
+        frames: its keyframes, in order.
+    """
+
+    name: str
+    first_index: int
+    frames: tuple[FrameRef, ...]
+
+
+@dataclass(frozen=True)
+class PrepResult:
+    """Outcome of run_prep: the manifest written, and how the run went."""
+
+    out: Path
+    manifest: Manifest
+    seconds: float
+    shards_written: int
+    shards_reused: int
+
+
+def plan_shards(refs: Sequence[FrameRef], frames_per_shard: int) -> list[ShardPlan]:
+    """Group keyframes into shards: a new shard at every scene change or after frames_per_shard frames."""
+    plans: list[ShardPlan] = []
+    current: list[FrameRef] = []
+    start = 0
+    for i, ref in enumerate(refs):
+        if current and (ref.scene_name != current[0].scene_name or len(current) == frames_per_shard):
+            plans.append(ShardPlan(shard_name(len(plans)), start, tuple(current)))
+            current, start = [], i
+        current.append(ref)
+    if current:
+        plans.append(ShardPlan(shard_name(len(plans)), start, tuple(current)))
+    return plans
+
+
+def open_reader(config: PrepConfig) -> FrameReader:
+    """The dataset reader for ``config.dataset`` (imported lazily: it loads the metadata tables)."""
+    if config.dataset == "nuscenes":
+        from lcps_prep.nuscenes import NuScenesReader
+
+        return NuScenesReader(config.root, config.version)
+    raise PrepError(f"unknown dataset {config.dataset!r}; lcps-prep supports 'nuscenes'.")
+
+
+def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out: Path, on_frame: Callable[[], None] | None = None) -> dict:
+    """Load, align and encode every frame of a shard, then write it (raises PrepError under on_error='fail')."""
+    done, indices, skipped = [], [], []
+    for k, ref in enumerate(plan.frames):
+        try:
+            done.append(frame_tables(reader.load_frame(ref.lidar_token), config))
+            indices.append(plan.first_index + k)
+        except PrepError as exc:
+            if config.on_error == "fail":
+                raise
+            skipped.append({"lidar_token": ref.lidar_token, "scene_name": ref.scene_name, "reason": str(exc)})
+        if on_frame is not None:
+            on_frame()
+    return write_shard(out, plan.name, done, indices, skipped)
+
+
+_WORKER: dict[str, Any] = {}
+"""Per worker process: the reader it inherited (fork) or unpickled (spawn) once at start-up."""
+
+
+def _init_worker(reader: FrameReader) -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per core; OpenCV's own threads would oversubscribe
+    _WORKER["reader"] = reader
+
+
+def _worker_shard(args: tuple[ShardPlan, PrepConfig, Path]) -> tuple[int, dict]:
+    plan, config, out = args
+    return len(plan.frames), process_shard(_WORKER["reader"], plan, config, out)
+
+
+def _prepare_output(out: Path, config: PrepConfig, plans: Sequence[ShardPlan]) -> None:
+    """Create the folder or check that it belongs to a run with the same config; drop stale files."""
+    record = out / PROGRESS_DIR / CONFIG_RECORD
+    if record.is_file():
+        old = json.loads(record.read_text())
+        new = config.identity()
+        if old != new:
+            diff = {k: (old.get(k), new.get(k)) for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)}
+            raise PrepError(
+                f"{out}: already holds shards written with a different config ({', '.join(f'{k}: {a!r} there, {b!r} now' for k, (a, b) in diff.items())}). "
+                f"Re-run with the original options to resume, or choose a new --out folder."
+            )
+    elif out.exists() and any(out.iterdir()):
+        raise PrepError(f"{out}: exists, is not empty and is not an lcps-prep output (no {PROGRESS_DIR}/{CONFIG_RECORD}); choose an empty or new --out folder.")
+    else:
+        write_text_atomic(record, json.dumps(config.identity(), indent=2, sort_keys=True) + "\n")
+    remove_temporaries(out)
+    names = {p.name for p in plans}
+    for table in TABLES:
+        for f in (out / table).glob("part-*.parquet") if (out / table).is_dir() else []:
+            if f.stem not in names:
+                f.unlink()
+    for f in (out / PROGRESS_DIR).glob("part-*.json"):
+        if f.stem not in names:
+            f.unlink()
+
+
+def run_prep(
+    config: PrepConfig,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    reader: FrameReader | None = None,
+    command: Sequence[str] = (),
+    progress: bool = True,
+) -> PrepResult:
+    """Write (or resume writing) the shard folder ``out`` for ``config``.
+
+    Args:
+        config: what to prep; ``out`` may already hold a partial run of the same config.
+        out: output folder.
+        workers: processes; 1 runs in this process. The output does not depend on it.
+        reader: a dataset reader (default: opened from ``config``); with workers > 1 it is
+            inherited by forked workers (or pickled where fork is unavailable).
+        command: the command line, recorded in the manifest.
+        progress: show a tqdm bar on stderr.
+
+    Raises:
+        PrepError: bad options, a different config in ``out``, or (on_error='fail') a bad frame.
+    """
+    t0 = time.perf_counter()
+    config = config.resolved()
+    if workers < 1:
+        raise PrepError(f"workers must be >= 1, got {workers}.")
+    out = Path(out).absolute()
+    reader = reader if reader is not None else open_reader(config)
+    scenes = reader.select_scenes(split=config.split, scenes=list(config.scenes) if config.scenes is not None else None)
+    refs = reader.keyframes(scenes)
+    if not refs:
+        raise PrepError(f"{config.root}: the selected scenes {scenes} have no LiDAR keyframes; check --split/--scenes.")
+    plans = plan_shards(refs, config.frames_per_shard)
+    _prepare_output(out, config, plans)
+
+    records: dict[str, dict] = {}
+    for plan in plans:
+        rec = load_completed(out, plan.name, [r.lidar_token for r in plan.frames])
+        if rec is not None and not (config.on_error == "fail" and rec["skipped"]):
+            records[plan.name] = rec
+        else:
+            progress_path(out, plan.name).unlink(missing_ok=True)
+            (out / MANIFEST_NAME).unlink(missing_ok=True)
+    todo = [p for p in plans if p.name not in records]
+    reused = len(records)
+    bar = tqdm(total=len(refs), initial=len(refs) - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep", disable=not progress)
+    try:
+        if workers == 1 or len(todo) <= 1:
+            for plan in todo:
+                records[plan.name] = process_shard(reader, plan, config, out, on_frame=lambda: bar.update(1))
+        else:
+            methods = mp.get_all_start_methods()
+            ctx = mp.get_context("fork" if "fork" in methods else "spawn")
+            with ctx.Pool(processes=min(workers, len(todo)), initializer=_init_worker, initargs=(reader,)) as pool:
+                for n, rec in pool.imap_unordered(_worker_shard, [(p, config, out) for p in todo]):
+                    records[rec["shard"]] = rec
+                    bar.update(n)
+    finally:
+        bar.close()
+
+    manifest = build_manifest(config, reader, scenes, [records[p.name] for p in plans], list(command))
+    write_manifest(manifest, out)
+    return PrepResult(out=out, manifest=manifest, seconds=time.perf_counter() - t0, shards_written=len(todo), shards_reused=reused)
+
+
+__all__ = ["FrameReader", "ShardPlan", "PrepResult", "plan_shards", "open_reader", "process_shard", "run_prep"]

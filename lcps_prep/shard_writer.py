@@ -1,0 +1,163 @@
+"""Atomic, deterministic writing of one shard (four Parquet files) and its completion record.
+
+A shard is complete only when ``OUT/_progress/<shard>.json`` exists and the sha256 of every table
+file matches it: the record is written last, atomically, so a killed run leaves either a complete
+shard or one that the next run redoes. Temporary files start with "." and the progress folder with
+"_", names that ``pyarrow.dataset`` ignores.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from lcps_prep.frame_rows import FrameTables
+from schemas.tables import TABLES, frames_schema
+
+PROGRESS_DIR = "_progress"
+"""Folder of per-shard completion records (and the run's config record) inside the output."""
+
+COMPRESSION = "zstd"
+"""Parquet codec of every column except the already-compressed JPEG bytes (stored uncompressed)."""
+
+
+def shard_name(index: int) -> str:
+    """File stem of the shard with this 0-based index, e.g. 'part-00003'."""
+    return f"part-{index:05d}"
+
+
+def table_path(out: Path, table: str, shard: str) -> Path:
+    """``OUT/<table>/<shard>.parquet``."""
+    return Path(out) / table / f"{shard}.parquet"
+
+
+def progress_path(out: Path, shard: str) -> Path:
+    """``OUT/_progress/<shard>.json``."""
+    return Path(out) / PROGRESS_DIR / f"{shard}.json"
+
+
+def file_digest(path: Path) -> dict[str, Any]:
+    """{"bytes": size, "sha256": hex digest} of a file."""
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+            size += len(block)
+    return {"bytes": size, "sha256": h.hexdigest()}
+
+
+def _fsync_replace(tmp: Path, path: Path) -> None:
+    with open(tmp, "rb") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary name beside ``path``, fsync, then rename over ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    _fsync_replace(tmp, path)
+
+
+def write_parquet_atomic(path: Path, schema: pa.Schema, row_groups: Sequence[pa.Table]) -> None:
+    """Write one Parquet file with exactly one row group per table in ``row_groups`` (empty ones too).
+
+    Deterministic for a given pyarrow version: fixed codec, statistics on, no timestamps.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    compression = {f.name: ("none" if f.type == pa.binary() else COMPRESSION) for f in schema}
+    with pq.ParquetWriter(tmp, schema, compression=compression, write_statistics=True) as writer:
+        for table in row_groups:
+            writer.write_table(table, row_group_size=max(table.num_rows, 1))
+    _fsync_replace(tmp, path)
+
+
+def write_shard(out: Path, shard: str, frames: Sequence[FrameTables], frame_indices: Sequence[int], skipped: Sequence[dict]) -> dict[str, Any]:
+    """Write a shard's four table files, then its completion record.
+
+    Args:
+        out: output folder.
+        shard: shard file stem.
+        frames: the shard's processed frames, in order (row group i = frames[i]).
+        frame_indices: each frame's position in the run's keyframe list (frames.frame_index).
+        skipped: skipped frames of this shard: {"lidar_token", "scene_name", "reason"}.
+
+    Returns:
+        The completion record (also written to ``OUT/_progress/<shard>.json``).
+    """
+    rows = [ft.frames_row(int(i), shard, rg) for rg, (ft, i) in enumerate(zip(frames, frame_indices))]
+    per_table = {
+        "frames": [pa.Table.from_pylist([r], schema=frames_schema) for r in rows],
+        "points": [ft.points for ft in frames],
+        "alignment": [ft.alignment for ft in frames],
+        "cameras": [ft.cameras for ft in frames],
+    }
+    files = {}
+    for table in ("points", "alignment", "cameras", "frames"):
+        path = table_path(out, table, shard)
+        write_parquet_atomic(path, TABLES[table], per_table[table])
+        files[table] = file_digest(path)
+    pairs_per_camera: dict[str, int] = {}
+    for ft in frames:
+        for cam, k in ft.pairs_per_camera.items():
+            pairs_per_camera[cam] = pairs_per_camera.get(cam, 0) + k
+    record = {
+        "shard": shard,
+        "lidar_tokens": [ft.lidar_token for ft in frames],
+        "frames": len(frames),
+        "points": sum(ft.points.num_rows for ft in frames),
+        "pairs": sum(ft.alignment.num_rows for ft in frames),
+        "matched_points": sum(ft.matched_points for ft in frames),
+        "pairs_per_camera": pairs_per_camera,
+        "skipped": list(skipped),
+        "files": files,
+    }
+    write_text_atomic(progress_path(out, shard), json.dumps(record, indent=2, sort_keys=True) + "\n")
+    return record
+
+
+def load_completed(out: Path, shard: str, planned_tokens: Sequence[str]) -> dict[str, Any] | None:
+    """The completion record of a finished, intact shard, or None when it must be (re)written.
+
+    A shard counts as finished when its record exists, covers exactly ``planned_tokens`` (written
+    plus skipped, in order) and every table file has the recorded size and sha256.
+    """
+    path = progress_path(out, shard)
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+        done = list(record["lidar_tokens"]) + [s["lidar_token"] for s in record["skipped"]]
+        files = record["files"]
+    except (ValueError, KeyError, TypeError):
+        return None
+    if sorted(done) != sorted(planned_tokens) or set(files) != set(TABLES):
+        return None
+    for table, digest in files.items():
+        p = table_path(out, table, shard)
+        if not p.is_file() or p.stat().st_size != digest["bytes"] or file_digest(p) != digest:
+            return None
+    return record
+
+
+def remove_temporaries(out: Path) -> None:
+    """Delete temporary files a killed run left behind (names '.<file>.tmp')."""
+    for folder in [Path(out) / t for t in TABLES] + [Path(out) / PROGRESS_DIR, Path(out)]:
+        if folder.is_dir():
+            for p in folder.glob(".*.tmp"):
+                p.unlink(missing_ok=True)
+
+
+__all__ = [
+    "PROGRESS_DIR", "COMPRESSION", "shard_name", "table_path", "progress_path", "file_digest",
+    "write_text_atomic", "write_parquet_atomic", "write_shard", "load_completed", "remove_temporaries",
+]

@@ -1,0 +1,85 @@
+"""The 32-beam LIDAR_TOP: ray directions, the instantaneous sweep, points and labels."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lcps_prep.synth import classes as C
+from lcps_prep.synth.raycast import GROUND, cast, cone_candidates
+from lcps_prep.synth.rig import LIDAR_ELEVATIONS_DEG
+from lcps_prep.synth.world import World
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """One LiDAR sweep, treated as instantaneous at its timestamp t1 (no rolling shutter).
+
+    Attributes:
+        points: (N, 5) float32 x, y, z (LiDAR frame at t1, metres), intensity (0..255), ring (0..31).
+        general: (N,) uint8 general class.
+        prim: (N,) int32 primitive index hit, -1 for the ground.
+        points_global: (N, 3) float64 exact hit points, global frame at t1, metres.
+    """
+
+    points: np.ndarray
+    general: np.ndarray
+    prim: np.ndarray
+    points_global: np.ndarray
+
+
+def beam_directions(azimuth_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit ray directions in the LiDAR frame, azimuth-major (each azimuth holds rings 0..31).
+
+    Returns:
+        dirs: (A * 32, 3) float64 unit vectors.
+        ring: (A * 32,) float32 beam index (0 = lowest elevation, -30.67 deg).
+    """
+    az = np.arange(azimuth_steps) * (2 * np.pi / azimuth_steps)
+    el = np.radians(LIDAR_ELEVATIONS_DEG)
+    az_g, el_g = np.meshgrid(az, el, indexing="ij")
+    dirs = np.stack([np.cos(el_g) * np.cos(az_g), np.cos(el_g) * np.sin(az_g), np.sin(el_g)], axis=-1)
+    ring = np.broadcast_to(np.arange(el.size, dtype=np.float32), az_g.shape)
+    return dirs.reshape(-1, 3), ring.reshape(-1).copy()
+
+
+def lidar_sweep(world: World, t: float, global_from_lidar: np.ndarray, azimuth_steps: int,
+                max_range: float, intensity_noise: float, rng: np.random.Generator) -> Sweep:
+    """Ray cast one sweep from the LiDAR pose at t with the world frozen at t.
+
+    Args:
+        world: the scene; t: seconds after the scene start.
+        global_from_lidar: (4, 4) float64 LiDAR pose at t.
+        azimuth_steps: azimuth steps per turn; max_range: metres (farther hits are dropped).
+        intensity_noise: std of the Gaussian intensity noise, identical for every class.
+        rng: draws the intensity noise.
+
+    Returns:
+        Sweep with only the rays that hit something within max_range.
+    """
+    dirs_l, ring = beam_directions(azimuth_steps)
+    rot, origin = global_from_lidar[:3, :3], global_from_lidar[:3, 3]
+    dirs_g = dirs_l @ rot.T
+    centre, yaw = world.state(t)
+    hits = cast(origin, dirs_g, world, centre, yaw, cone_candidates(origin, dirs_g, world, centre, max_range))
+    keep = np.flatnonzero(hits.t <= max_range)
+    rng_t = hits.t[keep]
+    prim = hits.prim[keep]
+    p_global = origin + rng_t[:, None] * dirs_g[keep]
+    general = np.where(prim == GROUND, 0, world.cls[np.maximum(prim, 0)]).astype(np.uint8)
+    ground = prim == GROUND
+    general[ground] = world.ground_class(p_global[ground, :2])
+    base = np.array([C.INTENSITY.get(i, 10.0) for i in range(32)])[general]
+    intensity = np.rint(np.clip(base + rng.normal(0.0, intensity_noise, keep.size), 0, 255))
+    points = np.empty((keep.size, 5), dtype=np.float32)
+    points[:, :3] = rng_t[:, None] * dirs_l[keep]  # exact in the LiDAR frame, no transform round-off
+    points[:, 3] = intensity
+    points[:, 4] = ring[keep]
+    return Sweep(points=points, general=general, prim=prim, points_global=p_global)
+
+
+def panoptic_labels(world: World, sweep: Sweep) -> np.ndarray:
+    """(N,) uint16 ``general * 1000 + instance`` (instance 0 for stuff and the ground)."""
+    inst = np.where(sweep.prim >= 0, world.instance[np.maximum(sweep.prim, 0)], 0)
+    return (sweep.general.astype(np.uint16) * 1000 + inst.astype(np.uint16)).astype(np.uint16)

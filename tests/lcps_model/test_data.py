@@ -1,0 +1,89 @@
+"""ShardDataset, label mapping and collation over tiny shard folders."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from lcps_model.data.dataset import ShardDataset
+from lcps_model.data.labels import LabelError, LabelMapper
+from lcps_model.data.testing import write_tiny_shards
+from schemas.classes import nuscenes_class_info, semantickitti_class_info
+
+
+def test_nuscenes_labels_hand_computed():
+    mapper = LabelMapper.from_classes(nuscenes_class_info())
+    # car instance 3, pedestrian.adult instance 7, driveable surface, noise, vehicle.ego
+    panoptic = np.array([17003, 2007, 24000, 0, 31000], dtype=np.uint16)
+    sem, inst = mapper.map_nuscenes(panoptic, None, "t")
+    assert sem.tolist() == [4, 7, 11, 0, 0]
+    assert inst.tolist() == [17003, 2007, 0, 0, 0]
+    assert sem.dtype == np.int64 and inst.dtype == np.int64
+
+
+def test_nuscenes_lidarseg_fallback_has_no_instances():
+    mapper = LabelMapper.from_classes(nuscenes_class_info())
+    sem, inst = mapper.map_nuscenes(None, np.array([17, 30, 9], dtype=np.uint8), "t")
+    assert sem.tolist() == [4, 16, 1] and inst.tolist() == [0, 0, 0]
+    assert mapper.map_nuscenes(None, None, "t") is None
+
+
+def test_semantickitti_labels_hand_computed():
+    mapper = LabelMapper.from_classes(semantickitti_class_info())
+    raw = np.array([10 | (5 << 16), 30 | (5 << 16), 40, 1, 252 | (2 << 16), 999], dtype=np.uint32)
+    sem, inst = mapper.map_semantickitti(raw)
+    assert sem.tolist() == [1, 6, 9, 0, 1, 0]
+    # car 5 and person 5 share the raw instance id but not the training instance id
+    assert inst.tolist() == [5 * 20 + 1, 5 * 20 + 6, 0, 0, 2 * 20 + 1, 0]
+
+
+def test_bad_class_block_is_named():
+    info = nuscenes_class_info()
+    info["general_to_challenge"] = info["general_to_challenge"][:5]
+    with pytest.raises(LabelError, match="general_to_challenge"):
+        LabelMapper.from_classes(info)
+    with pytest.raises(LabelError, match="label_source"):
+        LabelMapper.from_classes({**info, "label_source": "waymo"})
+
+
+def test_dataset_reads_one_frame_by_row_group(tmp_path):
+    folder = write_tiny_shards(tmp_path / "s", num_frames=5, points_per_frame=300, frames_per_shard=2)
+    ds = ShardDataset(folder, load_images=True)
+    assert len(ds) == 5 and ds.tokens[3] == "tok0003"
+    s = ds[3]
+    points = pq.ParquetFile(folder / "points" / "part-00001.parquet").read_row_group(1)
+    assert s.token == "tok0003" and s.num_points == 300
+    np.testing.assert_array_equal(s.xyz[:, 0].numpy(), points.column("x").to_numpy())
+    assert s.xyz.dtype == torch.float32 and s.sem.dtype == torch.int64
+    expected = np.asarray(nuscenes_class_info()["general_to_challenge"])[points.column("panoptic").to_numpy() // 1000]
+    np.testing.assert_array_equal(s.sem.numpy(), expected)
+    align = pq.ParquetFile(folder / "alignment" / "part-00001.parquet").read_row_group(1)
+    np.testing.assert_array_equal(s.pair_point.numpy(), align.column("point_index").to_numpy())
+    assert s.images.shape == (6, 3, 36, 64) and s.images.dtype == torch.uint8
+    assert s.camera_size.tolist() == [[160, 90]] * 6 and bool(s.camera_valid.all())
+    # thing points get their panoptic value as instance id, stuff points 0
+    thing = (s.sem >= 1) & (s.sem <= 10)
+    assert bool((s.inst[thing] > 0).all()) and bool((s.inst[~thing] == 0).all())
+
+
+def test_dataset_unlabelled_and_kitti(tmp_path):
+    ds = ShardDataset(write_tiny_shards(tmp_path / "u", num_frames=2, labelled=False))
+    assert ds[0].sem is None and ds[0].inst is None and ds[0].images is None
+    kitti = ShardDataset(write_tiny_shards(tmp_path / "k", num_frames=2, dataset="semantickitti"))
+    s = kitti[1]
+    assert set(s.sem.unique().tolist()) <= {1, 6, 9, 11}
+    assert s.camera_size.shape == (2, 2)
+
+
+def test_dataset_errors_name_the_problem(tmp_path):
+    folder = write_tiny_shards(tmp_path / "s", num_frames=2)
+    ds = ShardDataset(folder)
+    with pytest.raises(IndexError, match="out of range"):
+        ds[2]
+    (folder / "points" / "part-00000.parquet").unlink()
+    with pytest.raises(FileNotFoundError, match="part-00000"):
+        ds.read_frame(0)
+    with pytest.raises(FileNotFoundError, match="manifest"):
+        ShardDataset(tmp_path / "nowhere")
