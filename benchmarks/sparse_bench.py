@@ -69,8 +69,9 @@ def main() -> None:
     conv.reset_parameters(gen)
     feats = torch.randn(n, 32, generator=gen, requires_grad=True)
 
-    def build() -> None:
-        SubMConv3d.forward(conv, SparseConvTensor(feats.detach(), indices, list(GRID), 1))
+    def build() -> None:  # a fresh tensor has an empty cache, so the rulebook is rebuilt
+        with torch.no_grad():
+            conv(SparseConvTensor(feats.detach(), indices, list(GRID), 1))
 
     x_cached = conv(SparseConvTensor(feats, indices, list(GRID), 1))
     rulebook = x_cached.indice_dict["bench"]
@@ -82,7 +83,7 @@ def main() -> None:
         conv.weight.grad = None
         conv(cached_input).features.sum().backward()
 
-    t_build = timed(build, args.repeats) - 0.0
+    t_build = timed(build, args.repeats)
     t_step = timed(step, args.repeats)
 
     small = (1, 32, 96, 72, 32)

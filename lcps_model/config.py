@@ -92,7 +92,7 @@ class ModelConfig:
     voxel_feature_dim: int = 128
     backbone_in_dim: int = 16
     backbone_channels: tuple[int, int, int, int, int] = (32, 64, 128, 256, 512)
-    bev_head_channels: tuple[int, ...] = (128, 128)
+    bev_head_channels: tuple[int, ...] = (64,)
     use_fog: bool = False
 
     def __post_init__(self) -> None:

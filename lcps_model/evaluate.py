@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Iterator
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset, Subset
@@ -120,3 +123,42 @@ def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: Postpr
         evaluator.update(psem.numpy(), pinst.numpy(), batch.sem_labels[rows].cpu().numpy(),
                          batch.inst_labels[rows].cpu().numpy())
     return evaluator.compute()
+
+
+def read_panoptic_submission(path: Path, num_points: int, num_classes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Read one nuScenes panoptic prediction file (SPEC §9).
+
+    Args:
+        path: ``<lidar_token>_panoptic.npz`` with key ``data``: (N,) uint16 ``class * 1000 + instance``.
+        num_points: N of the frame's point cloud.
+        num_classes: challenge classes including ignore (17); classes must lie in 0..num_classes-1.
+
+    Returns:
+        (semantic (N,) int64, instance (N,) int64).
+
+    Raises:
+        FileNotFoundError: missing file.
+        ValueError: unreadable file, wrong key, dtype, length or class range (the message says which).
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: prediction file missing; every frame of the eval set needs one "
+                                f"(<lidar_token>_panoptic.npz with key 'data').")
+    try:
+        with np.load(path) as npz:
+            keys = list(npz.files)
+            data = npz["data"] if "data" in keys else None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, AttributeError) as exc:
+        raise ValueError(f"{path}: not a readable .npz archive ({exc}).") from None
+    if data is None:
+        raise ValueError(f"{path}: expected key 'data', found {keys}; save with np.savez_compressed(path, data=...).")
+    if data.dtype != np.uint16:
+        raise ValueError(f"{path}: 'data' has dtype {data.dtype}, expected uint16 (class * 1000 + instance).")
+    if data.shape != (num_points,):
+        raise ValueError(f"{path}: 'data' has shape {data.shape}, expected ({num_points},), one value per point "
+                         f"of the LiDAR scan.")
+    sem = data.astype(np.int64) // 1000
+    if sem.size and sem.max() >= num_classes:
+        bad = np.unique(sem[sem >= num_classes])[:5].tolist()
+        raise ValueError(f"{path}: classes {bad} outside 0..{num_classes - 1} (challenge classes); map general "
+                         f"classes to challenge classes before writing.")
+    return sem, data.astype(np.int64) % 1000

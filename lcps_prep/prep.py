@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Protocol, Sequence
 
+import cv2
 from tqdm import tqdm
 
 from lcps_prep.config import PrepConfig
@@ -113,9 +114,6 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(reader: FrameReader) -> None:
-    import cv2
-
-    cv2.setNumThreads(1)  # one process per core; OpenCV's own threads would oversubscribe
     _WORKER["reader"] = reader
 
 
@@ -205,10 +203,17 @@ def run_prep(
         else:
             methods = mp.get_all_start_methods()
             ctx = mp.get_context("fork" if "fork" in methods else "spawn")
-            with ctx.Pool(processes=min(workers, len(todo)), initializer=_init_worker, initargs=(reader,)) as pool:
-                for n, rec in pool.imap_unordered(_worker_shard, [(p, config, out) for p in todo]):
-                    records[rec["shard"]] = rec
-                    bar.update(n)
+            # One process per core: OpenCV's own threads would oversubscribe. Set in the parent and
+            # inherited, because cv2.setNumThreads in a forked child can hang on the parent's pool.
+            threads = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+            try:
+                with ctx.Pool(processes=min(workers, len(todo)), initializer=_init_worker, initargs=(reader,)) as pool:
+                    for n, rec in pool.imap_unordered(_worker_shard, [(p, config, out) for p in todo]):
+                        records[rec["shard"]] = rec
+                        bar.update(n)
+            finally:
+                cv2.setNumThreads(threads)
     finally:
         bar.close()
 

@@ -1,8 +1,8 @@
 """Frame-level random access to a shard folder as a torch Dataset.
 
-A frame is read by row group (``frames`` gives each frame's shard file and row group), so a
-``__getitem__`` touches only that frame's bytes, never whole shards. Parquet file handles are opened
-lazily per process, so the dataset pickles cheaply into DataLoader workers.
+A frame is read by row group through ``schemas.reader.ShardReader`` (``frames`` gives each frame's
+shard file and row group), so a ``__getitem__`` touches only that frame's bytes, never whole shards.
+The reader (and its open Parquet files) is not pickled: each DataLoader worker opens its own.
 """
 
 from __future__ import annotations
@@ -13,14 +13,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 from torch.utils.data import Dataset
 
 from lcps_model.data.augment import AugmentConfig, augment_frame
 from lcps_model.data.labels import LabelMapper
 from lcps_model.data.sample import FrameSample
-from schemas.manifest import Manifest, read_manifest
+from schemas.manifest import Manifest
+from schemas.reader import ShardReader
 
 _POINT_COLUMNS = ["lidar_token", "x", "y", "z", "intensity", "lidarseg", "panoptic", "raw_label"]
 _PAIR_COLUMNS = ["point_index", "camera", "u", "v"]
@@ -49,28 +49,26 @@ class ShardDataset(Dataset):
         augment: AugmentConfig | None = None,
     ) -> None:
         self.folder = Path(folder)
-        self.manifest: Manifest = read_manifest(self.folder)
+        self._reader: ShardReader | None = ShardReader(self.folder)
+        self.manifest: Manifest = self._reader.manifest
         self.labels = LabelMapper.from_classes(self.manifest.classes, where=str(self.folder / "manifest.json"))
         self.load_images = load_images
         self.load_alignment = load_alignment
         self.augment = augment
         self.camera_slot = {name: k for k, name in enumerate(self.manifest.cameras)}
-        frames = _read_frames(self.folder)
+        frames = self._reader.frames
         self.tokens: list[str] = frames.column("lidar_token").to_pylist()
         self.shards: list[str] = frames.column("shard").to_pylist()
         self.row_groups: list[int] = frames.column("row_group").to_pylist()
         self.num_points: list[int] = frames.column("num_points").to_pylist()
         self.scene_names: list[str] = frames.column("scene_name").to_pylist()
-        self._files: dict[tuple[str, str], pq.ParquetFile] = {}
 
     def __len__(self) -> int:
         return len(self.tokens)
 
     def __getstate__(self) -> dict:
         # Open file handles do not cross process boundaries; each worker reopens its own.
-        state = self.__dict__.copy()
-        state["_files"] = {}
-        return state
+        return {**self.__dict__, "_reader": None}
 
     def index_of(self, token: str) -> int:
         """Position of the frame with LiDAR token ``token``."""
@@ -80,18 +78,9 @@ class ShardDataset(Dataset):
             raise KeyError(f"{self.folder}: no frame with lidar_token {token!r}.") from None
 
     def _table(self, table: str, index: int, columns: list[str]) -> pa.Table:
-        key = (table, self.shards[index])
-        if key not in self._files:
-            path = self.folder / table / f"{self.shards[index]}.parquet"
-            if not path.is_file():
-                raise FileNotFoundError(
-                    f"{path}: missing shard file for frame {self.tokens[index]!r}; the shard folder is "
-                    f"incomplete, re-run `lcps-prep` on it."
-                )
-            self._files[key] = pq.ParquetFile(path)
-        pf = self._files[key]
-        present = [c for c in columns if c in pf.schema_arrow.names]
-        return pf.read_row_group(self.row_groups[index], columns=present)
+        if self._reader is None:
+            self._reader = ShardReader(self.folder)
+        return self._reader.read_table(table, index, columns=columns)
 
     def __getitem__(self, key: int | tuple[int, int]) -> FrameSample:
         index, seed = (key, None) if isinstance(key, (int, np.integer)) else (int(key[0]), int(key[1]))
@@ -170,14 +159,6 @@ class ShardDataset(Dataset):
         if unknown:
             raise ValueError(f"{where}: cameras {unknown} not in the manifest's cameras {self.manifest.cameras}.")
         return [self.camera_slot[n] for n in names]
-
-
-def _read_frames(folder: Path) -> pa.Table:
-    files = sorted((folder / "frames").glob("*.parquet"))
-    if not files:
-        raise FileNotFoundError(f"{folder / 'frames'}: no frames/*.parquet; not a complete shard folder.")
-    table = pa.concat_tables([pq.read_table(f) for f in files])
-    return table.sort_by("frame_index")
 
 
 def _decode_images(blobs: list[bytes], slots: list[int], k: int, where: str) -> np.ndarray:

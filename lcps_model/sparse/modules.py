@@ -162,9 +162,14 @@ class _SparseConvBase(nn.Module):
     def _forward_spconv(self, x: SparseConvTensor) -> SparseConvTensor:
         sp = spconv_module()
         mod = self.__dict__.get("_spconv_impl")
+        if isinstance(x.find_indice_pair(self.indice_key), Rulebook):
+            raise TypeError(f"indice_key {self.indice_key!r} holds a rulebook of the torch backend; do "
+                            "not mix backends within one network pass")
         if mod is None:
-            common = {"bias": self.bias is not None, "indice_key": self.indice_key, "algo": self.algo,
-                      "fp32_accum": self.fp32_accum, "name": self.name}
+            # Optional arguments only when set, so older spconv 2.x signatures also accept the call.
+            optional = {"algo": self.algo, "fp32_accum": self.fp32_accum, "name": self.name}
+            common = {"bias": self.bias is not None, "indice_key": self.indice_key,
+                      **{k: v for k, v in optional.items() if v is not None}}
             if self.inverse:
                 mod = sp.SparseInverseConv3d(self.in_channels, self.out_channels, list(self.kernel_size), **common)
             else:

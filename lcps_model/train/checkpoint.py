@@ -9,7 +9,6 @@ generator: the FrameSampler draws both from generators seeded by (seed, epoch), 
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -60,6 +59,7 @@ def rng_state() -> dict[str, Any]:
 
 
 def restore_rng_state(state: dict[str, Any]) -> None:
+    """Inverse of ``rng_state`` (CUDA states only where CUDA is available)."""
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
@@ -90,7 +90,3 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
 def unwrap(net: nn.Module) -> nn.Module:
     """The module inside a DistributedDataParallel wrapper (or ``net`` itself)."""
     return net.module if hasattr(net, "module") else net
-
-
-def model_config_dict(cfg: ModelConfig) -> dict[str, Any]:
-    return dataclasses.asdict(cfg)

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from torch import nn
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
@@ -50,6 +51,7 @@ class TrainResult:
         best_pq: best validation PQ (fraction), or None without validation.
         last_loss: loss terms of the last step.
         seen_tokens: frame tokens this rank trained on in this call, in order.
+        model: the trained network of this rank (unwrapped from DDP), on its device.
     """
 
     run_dir: Path
@@ -58,6 +60,7 @@ class TrainResult:
     best_pq: float | None
     last_loss: dict[str, float] = field(default_factory=dict)
     seen_tokens: list[str] = field(default_factory=list)
+    model: nn.Module | None = None
 
 
 def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.PathLike,
@@ -124,7 +127,8 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     best_pq: float | None = None
     if resume:
         state = load_checkpoint(run_dir / "last.pt", map_location=ctx.device)
-        if state["train_config"] != cfg.to_dict():
+        # Worker count does not change results, so it may differ on resume.
+        if {**state["train_config"], "workers": cfg.workers} != cfg.to_dict():
             raise ValueError(f"{run_dir / 'last.pt'}: the run was trained with another configuration; resume "
                              f"with the run's own config.json (differences are not allowed on resume).")
         unwrap(net).load_state_dict(state["model"])
@@ -223,5 +227,5 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
         validate()
     checkpoint("last.pt")
     bar.close()
-    result.step, result.epoch, result.best_pq = step, epoch, best_pq
+    result.step, result.epoch, result.best_pq, result.model = step, epoch, best_pq, unwrap(net)
     return result

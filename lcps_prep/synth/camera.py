@@ -33,9 +33,13 @@ class Render:
 
 def pixel_directions(intrinsics: np.ndarray, width: int, height: int) -> np.ndarray:
     """(H * W, 3) float64 camera-frame rays through pixel centres (integer u, v), z = 1, row-major."""
-    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
-    uv1 = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
-    return uv1 @ np.linalg.inv(intrinsics).T
+    if abs(intrinsics[0, 1]) > 0 or np.any(intrinsics[2] != (0.0, 0.0, 1.0)):
+        raise ValueError(f"pixel_directions expects a pinhole K without skew, got {intrinsics.tolist()}.")
+    out = np.empty((height, width, 3))
+    out[..., 0] = ((np.arange(width) - intrinsics[0, 2]) / intrinsics[0, 0])[None, :]
+    out[..., 1] = ((np.arange(height) - intrinsics[1, 2]) / intrinsics[1, 1])[:, None]
+    out[..., 2] = 1.0
+    return out.reshape(-1, 3)
 
 
 def _box_corners(world: World, centre: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -82,34 +86,36 @@ def _texture(world: World, general: np.ndarray, prim: np.ndarray, p: np.ndarray,
     lx, ly = c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]
     lz = p[:, 2]
     height = 2 * world.half[k, 2]
-    names = np.array([C.TEXTURE.get(int(g), "plain") for g in range(256)])[general]
-    m = names == "lanes"
+    patterns = sorted(set(C.TEXTURE.values()))
+    code_of = np.array([patterns.index(C.TEXTURE[g]) if g in C.TEXTURE else -1 for g in range(256)], dtype=np.int16)
+    codes = code_of[general]
+    m = codes == patterns.index("lanes")
     if m.any():
         s_, d_ = world.path.road_coords(p[m, :2])
         mark = ((np.abs(np.abs(d_) - 1.75) < 0.1) & (np.mod(s_, 6.0) < 3.0)) | (np.abs(np.abs(d_) - 6.7) < 0.1)
         f[m] = np.where(mark, 2.6, 0.92 + 0.08 * np.sin(3.1 * p[m, 0]) * np.sin(2.7 * p[m, 1]))
-    m = names == "tiles"
+    m = codes == patterns.index("tiles")
     if m.any():
         s_, d_ = world.path.road_coords(p[m, :2])
         f[m] = np.where((np.mod(s_, 1.0) < 0.06) | (np.mod(d_, 1.0) < 0.06), 0.7, 1.0)
-    m = names == "noise"
+    m = codes == patterns.index("noise")
     f[m] = 0.8 + 0.2 * np.sin(1.7 * p[m, 0]) * np.sin(2.3 * p[m, 1])
-    m = names == "windows"
+    m = codes == patterns.index("windows")
     if m.any():
         along = np.where(np.abs(lx[m]) * world.half[k[m], 1] > np.abs(ly[m]) * world.half[k[m], 0], ly[m], lx[m])
         win = (np.mod(along, 3.0) > 0.8) & (np.mod(along, 3.0) < 2.2) & (np.mod(lz[m], 3.2) > 1.0) & (np.mod(lz[m], 3.2) < 2.4)
         f[m] = np.where(win, 0.45, 1.0)
-    m = names == "leaves"
+    m = codes == patterns.index("leaves")
     f[m] = 0.75 + 0.25 * np.sin(6.0 * lz[m]) * np.cos(5.0 * np.arctan2(ly[m], lx[m]))
-    m = names == "stripes_h"
+    m = codes == patterns.index("stripes_h")
     f[m] = np.where(lz[m] < 0.45 * height[m], 0.55, np.where(lz[m] > 0.85 * height[m], 1.35, 1.0))
-    m = names == "stripes_d"
+    m = codes == patterns.index("stripes_d")
     f[m] = np.where(np.mod(lx[m] + ly[m] + lz[m], 0.6) < 0.3, 0.3, 1.0)
-    m = names == "bands"
+    m = codes == patterns.index("bands")
     f[m] = np.where(np.abs(lz[m] - 0.5 * height[m]) < 0.1 * height[m], 2.2, 1.0)
-    m = names == "windows_low"
+    m = codes == patterns.index("windows_low")
     f[m] = np.where(lz[m] > 0.65 * height[m], 0.45, 1.0)
-    m = names == "panels"
+    m = codes == patterns.index("panels")
     f[m] = np.where(np.mod(lx[m], 1.0) < 0.08, 0.7, 1.0)
     return f
 

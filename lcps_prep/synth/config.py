@@ -55,15 +55,16 @@ class SynthConfig:
         """A named configuration.
 
         "test": 320x180, scenes scene-0061 and scene-0553, 3 keyframes each, no camera sweeps (fast).
-        "demo": 800x450, 3 mini_train scenes + scene-0103 (mini_val), 6 keyframes each.
-        "full": 1600x900, the 10 mini scenes, 40 keyframes each (like v1.0-mini; slow).
+        "demo": 800x450, 3 mini_train scenes + scene-0103 (mini_val), 6 keyframes each, no camera sweeps.
+        "full": 1600x900, the 10 mini scenes, 40 keyframes each (like v1.0-mini), no camera sweeps
+        and no truth images (slow: about 2,400 full-size renders).
         """
         base = SynthConfig()
         presets = {
             "test": replace(base, camera_sweeps=False),
-            "demo": replace(base, width=800, height=450, keyframes_per_scene=6,
+            "demo": replace(base, width=800, height=450, keyframes_per_scene=6, camera_sweeps=False,
                             scenes=_MINI_TRAIN[:3] + _MINI_VAL[:1]),
-            "full": replace(base, width=1600, height=900, keyframes_per_scene=40,
+            "full": replace(base, width=1600, height=900, keyframes_per_scene=40, camera_sweeps=False,
                             scenes=_MINI_TRAIN + _MINI_VAL, write_truth_images=False),
         }
         if name not in presets:

@@ -79,7 +79,12 @@ class SceneWriter:
         sweeps, lidar_sd = self._lidar(calib, samples, key_lidar)
         truth = self._cameras(calib, samples, key_lidar, sweeps)
         for j, (sweep, sd) in enumerate(zip(sweeps, lidar_sd)):
+            centre, yaw = self.world.state(self.seconds(key_lidar[j]))
+            g, _, _ = self.global_from_ego(key_lidar[j])
             write_npz(self.root / TRUTH_DIR / f"{sd['token']}.npz", points_global=sweep.points_global,
+                      object_centre=centre, object_yaw=yaw, object_general=self.world.cls,
+                      object_instance=self.world.instance, object_moving=self.world.moving,
+                      lidar_origin=(g @ rig.ego_from_sensor(rig.LIDAR_CHANNEL))[:3, 3],
                       object_id=point_object_ids(sweep), general=sweep.general,
                       moving=(sweep.prim >= 0) & self.world.moving[np.maximum(sweep.prim, 0)],
                       channels=np.array(rig.CAMERA_CHANNELS), **truth[j])

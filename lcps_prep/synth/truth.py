@@ -9,7 +9,10 @@ occlusion test with the same ray caster, no pixel rounding).
 On disk (``<out_root>/synth_truth/``):
     ``<lidar_token>.npz``: ``points_global`` (N, 3) float64 hit points at t1; ``object_id`` (N,)
     int32 (0 ground, k + 1 primitive k, as in the object-id images); ``moving`` (N,) bool;
-    ``general`` (N,) uint8; ``channels`` (6,) str; per channel CH: ``uv_CH`` (N, 2) float64 true
+    ``general`` (N,) uint8; ``channels`` (6,) str; per object k (object id k + 1):
+    ``object_centre`` (M, 3) float64 global centre at t1, ``object_yaw`` (M,), ``object_general``
+    (M,) uint8, ``object_instance`` (M,) int32 (panoptic id, 0 stuff), ``object_moving`` (M,) bool;
+    ``lidar_origin`` (3,) float64 global LiDAR position at t1; per channel CH: ``uv_CH`` (N, 2) float64 true
     pixel (nan where behind the camera), ``depth_CH`` (N,) float64 camera-frame z at t2,
     ``visible_CH`` (N,) bool (in front, inside 0..W-1 x 0..H-1, not occluded), ``cam_token_CH``.
     ``<cam_token>_render.npz`` (when written): ``object_id`` (H, W) int32 (-1 sky), ``general``

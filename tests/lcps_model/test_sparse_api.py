@@ -158,3 +158,68 @@ def test_spconv_parity_and_checkpoint_exchange():
     for ours, theirs in zip(layers, native):
         theirs.load_state_dict(ours.state_dict())  # same names and layout, no conversion
         assert torch.equal(theirs.weight.cpu(), ours.weight.cpu())
+
+
+class _FakeSpconv:
+    """Stands in for ``spconv.pytorch`` (same constructor and tensor signatures), computing with the
+    torch backend, so the module-boundary conversion is tested on machines without spconv."""
+
+    class SparseConvTensor:
+        def __init__(self, features, indices, spatial_shape, batch_size, indice_dict=None):
+            self.features, self.indices = features, indices
+            self.spatial_shape, self.batch_size = spatial_shape, batch_size
+            self.indice_dict = {} if indice_dict is None else indice_dict
+
+    @staticmethod
+    def _wrap(cls):
+        class Wrapped(cls):
+            def forward(self, sx):
+                assert isinstance(sx, _FakeSpconv.SparseConvTensor) and isinstance(sx.spatial_shape, list)
+                # Cache entries are boxed so they look foreign, like spconv's IndiceData.
+                unboxed = {k: v[0] if isinstance(v, tuple) else v for k, v in sx.indice_dict.items()}
+                x = SparseConvTensor(sx.features, sx.indices, sx.spatial_shape, sx.batch_size,
+                                     indice_dict=unboxed)
+                y = super().forward(x)
+                boxed = {k: (v,) for k, v in y.indice_dict.items()}
+                return _FakeSpconv.SparseConvTensor(y.features, y.indices, y.spatial_shape, y.batch_size,
+                                                    indice_dict=boxed)
+
+        return lambda *args, **kwargs: Wrapped(*args, backend="torch", **kwargs)
+
+
+_FakeSpconv.SubMConv3d = _FakeSpconv._wrap(SubMConv3d)
+_FakeSpconv.SparseConv3d = _FakeSpconv._wrap(SparseConv3d)
+_FakeSpconv.SparseInverseConv3d = _FakeSpconv._wrap(SparseInverseConv3d)
+
+
+def test_spconv_boundary_conversion_with_stand_in(monkeypatch):
+    import lcps_model.sparse.modules as modules
+
+    monkeypatch.setattr(modules, "spconv_module", lambda: _FakeSpconv)
+    monkeypatch.setattr(modules, "resolve_backend", lambda requested, device: "spconv"
+                        if requested == "auto" else "torch")
+    x = _tensor(5)
+    feats = x.features.clone().requires_grad_(True)
+    x = x.replace_feature(feats)
+    chain = [SubMConv3d(2, 3, (3, 1, 3), indice_key="s"), SparseConv3d(3, 4, 3, stride=2, padding=1,
+             indice_key="d"), SparseInverseConv3d(4, 2, 3, indice_key="d")]
+    results = {}
+    for backend in ("torch", "auto"):
+        h = x
+        for layer in chain:
+            layer.backend = backend
+            h = layer(h)
+        assert isinstance(h, SparseConvTensor) and torch.equal(h.indices, x.indices)
+        feats.grad = None
+        for layer in chain:
+            layer.zero_grad()
+        h.features.square().sum().backward()
+        results[backend] = (h.features.detach(), feats.grad.clone(), chain[1].weight.grad.clone())
+    for a, b in zip(results["torch"], results["auto"]):
+        assert torch.allclose(a, b, atol=1e-6, rtol=0)
+    # The stand-in module shares the Parameter and stays out of the state dict.
+    assert chain[0]._spconv_impl.weight is chain[0].weight and list(chain[0].state_dict()) == ["weight", "bias"]
+    chain[0].backend = chain[1].backend = "torch"
+    mixed = chain[1](chain[0](x))
+    with pytest.raises(TypeError, match="torch backend"):
+        chain[2](mixed)

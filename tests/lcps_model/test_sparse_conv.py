@@ -162,3 +162,16 @@ def test_cuda_torch_backend_matches_cpu():
     xc = SparseConvTensor(x.features.cuda(), x.indices.cuda(), x.spatial_shape, x.batch_size)
     gpu = conv.cuda()(xc).features.cpu()
     assert torch.allclose(cpu, gpu, atol=1e-12, rtol=0)
+
+
+def test_one_by_one_convs_are_per_site_linear_maps():
+    x = _tensor(21)
+    for cls in (SubMConv3d, SparseConv3d):
+        conv = _module(cls, 3, 4, 1, seed=22)
+        y = conv(x)
+        expected = x.features @ conv.weight.reshape(4, 3).t() + conv.bias
+        assert torch.equal(y.indices, x.indices) and torch.allclose(y.features, expected, atol=TOL, rtol=0)
+    # A strided 1x1x1 conv keeps only the sites on the stride lattice.
+    y = _module(SparseConv3d, 3, 4, 1, stride=2, seed=23)(x)
+    assert _site_keys(y.indices) == {(b, i // 2, j // 2, k // 2) for b, i, j, k in x.indices.tolist()
+                                     if i % 2 == 0 and j % 2 == 0 and k % 2 == 0}

@@ -59,14 +59,14 @@ def _cfg(**kw) -> TrainConfig:
 
 
 def test_resume_continues_exactly(tmp_path):
-    shards = write_tiny_shards(tmp_path / "s", num_frames=6, points_per_frame=150)
-    cfg = _cfg(max_steps=4, checkpoint_every=100)
+    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=120)
+    cfg = _cfg(max_steps=3, batch_size=1, checkpoint_every=100)
     straight = train(cfg, shards, tmp_path / "a", device="cpu", progress=False)
-    first = train(cfg, shards, tmp_path / "b", device="cpu", stop_after_steps=2, progress=False)
-    assert first.step == 2 and load_checkpoint(tmp_path / "b" / "last.pt")["step_in_epoch"] == 2
+    first = train(cfg, shards, tmp_path / "b", device="cpu", stop_after_steps=1, progress=False)
+    assert first.step == 1 and load_checkpoint(tmp_path / "b" / "last.pt")["step_in_epoch"] == 1
     second = train(cfg, shards, tmp_path / "b", device="cpu", resume=True, progress=False)
-    assert second.step == 4 and straight.step == 4
-    # 3 steps per epoch: the interruption fell mid-epoch, the resumed run saw the remaining frames
+    assert second.step == 3 and straight.step == 3 and second.epoch == 1
+    # 2 steps per epoch: the interruption fell mid-epoch and the resumed run crossed an epoch end
     assert first.seen_tokens + second.seen_tokens == straight.seen_tokens
     a = load_checkpoint(tmp_path / "a" / "last.pt")
     b = load_checkpoint(tmp_path / "b" / "last.pt")
@@ -82,7 +82,7 @@ def test_resume_continues_exactly(tmp_path):
 
 def test_run_folder_validation_and_best_checkpoint(tmp_path):
     shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=150)
-    result = train(_cfg(epochs=2), shards, tmp_path / "run", val_folder=shards, device="cpu", progress=False)
+    result = train(_cfg(epochs=2, batch_size=2), shards, tmp_path / "run", val_folder=shards, device="cpu", progress=False)
     run = tmp_path / "run"
     config = json.loads((run / "config.json").read_text())
     assert config["train"]["model"] == "tiny" and config["total_steps"] == 2 and config["model"]["num_classes"] == 17

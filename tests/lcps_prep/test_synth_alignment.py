@@ -123,18 +123,13 @@ def test_colour_twins_differ_only_in_colour(pairs):
 
 def test_far_objects_have_few_points_but_pixels(pairs):
     _, rows = pairs
-    found = 0
+    far_seen = set()
     for row in rows:
         tr = row["truth"]
+        dist = np.linalg.norm(tr["object_centre"][:, :2] - tr["lidar_origin"][:2], axis=1)
+        n_points = np.bincount(tr["object_id"], minlength=dist.size + 1)[1:]
         render = load_render(row["root"], row["cam"]["token"])
-        ids, counts = np.unique(render["object_id"][render["object_id"] > 0], return_counts=True)
-        lidar_ids, lidar_counts = np.unique(tr["object_id"], return_counts=True)
-        n_points = dict(zip(lidar_ids.tolist(), lidar_counts.tolist()))
-        dist = {}
-        for oid in ids:
-            on = tr["object_id"] == oid
-            if on.any():
-                dist[oid] = np.linalg.norm(tr["points_global"][on].mean(axis=0)[:2] - row["cam_origin_xy"]) if False else None
-        found += sum(1 for oid, c in zip(ids, counts) if c >= 4 and n_points.get(int(oid), 0) < 30
-                     and int(oid) in n_points)
-    assert found > 0
+        pixels = np.bincount(render["object_id"][render["object_id"] > 0].ravel(), minlength=dist.size + 1)[1:]
+        far = (tr["object_instance"] > 0) & (dist > 40) & (dist < 90) & (pixels >= 4) & (n_points < 30)
+        far_seen |= {(int(k), row["cam"]["sample_token"]) for k in np.flatnonzero(far)}
+    assert len(far_seen) >= 3, far_seen

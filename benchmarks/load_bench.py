@@ -1,0 +1,121 @@
+"""Loading throughput: shards (0 / 1 / 2 DataLoader workers) vs an emulation of the official online path.
+
+The official LCPS loader, per sample: reads the LiDAR file and labels, projects the points into each
+of the six cameras with the devkit's step-by-step float32 chain (calibrated_sensor -> ego pose t1 ->
+global -> ego pose t2 -> camera, then K, depth and image-bounds masks), and decodes six full-size
+1600x900 JPEGs and resizes them by 0.4. The shard path reads one row group per table, maps labels,
+and decodes six stored 640x360 JPEGs. Both run over the same frames of a dataset generated with
+``lcps_prep.synth`` (preset "full": 1600x900 cameras), prepped into shards first.
+
+    .venv/bin/python benchmarks/load_bench.py [--frames 16] [--work /tmp/lcps_load_bench] [--repeat 2]
+
+Prints samples/s per configuration and the speed-up of shards over the online path (target >= 10x).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from torch.utils.data import DataLoader, Dataset
+
+from lcps_model.data import ShardDataset, collate_frames
+
+
+def make_data(work: Path, frames: int) -> tuple[Path, Path, list[str], str]:
+    from lcps_prep.config import PrepConfig
+    from lcps_prep.prep import run_prep
+    from lcps_prep.synth import SynthConfig, generate_nuscenes
+
+    full = SynthConfig.preset("full")
+    cfg = dataclasses.replace(full, scenes=full.scenes[:1], keyframes_per_scene=frames)
+    root, shards = work / "synth", work / "shards"
+    if not (root / "synth_manifest.json").is_file() or f'"keyframes_per_scene": {frames}' not in (root / "synth_manifest.json").read_text():
+        generate_nuscenes(cfg, root, overwrite=True)
+        if shards.exists():
+            import shutil
+
+            shutil.rmtree(shards)
+    if not (shards / "manifest.json").is_file():
+        run_prep(PrepConfig(dataset="nuscenes", root=str(root), version=cfg.version, scenes=cfg.scenes), shards,
+                 progress=False)
+    tokens = ShardDataset(shards).tokens
+    return root, shards, tokens, cfg.version
+
+
+class OnlineDataset(Dataset):
+    """Emulation of the official per-sample loading (devkit projection + full-size JPEG decode/resize)."""
+
+    def __init__(self, root: Path, version: str, tokens: list[str], scale: float = 0.4) -> None:
+        self.root, self.version, self.tokens, self.scale = root, version, tokens, scale
+        self._reader = None
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_reader": None}
+
+    def __getitem__(self, i: int) -> dict:
+        from lcps_prep.nuscenes.reader import NuScenesReader
+
+        if self._reader is None:  # the official dataset holds a NuScenes object per worker
+            self._reader = NuScenesReader(self.root, self.version)
+        frame = self._reader.load_frame(self.tokens[i])
+        pts = frame.points[:, :3].T.astype(np.float32)  # (3, N) like the devkit's LidarPointCloud
+        pairs, images = [], []
+        for cam in frame.cameras:
+            p = pts.copy()
+            for transform in (frame.ego_from_lidar, frame.global_from_ego):
+                p = transform[:3, :3].astype(np.float32) @ p + transform[:3, 3:4].astype(np.float32)
+            for transform in (cam.global_from_ego, cam.ego_from_cam):
+                p = p - transform[:3, 3:4].astype(np.float32)
+                p = transform[:3, :3].T.astype(np.float32) @ p
+            depth = p[2]
+            uvw = cam.intrinsics.astype(np.float32) @ p
+            uv = uvw[:2] / uvw[2:3]
+            mask = (depth > 1.0) & (uv[0] > 1) & (uv[0] < cam.width - 1) & (uv[1] > 1) & (uv[1] < cam.height - 1)
+            pairs.append(np.flatnonzero(mask))
+            img = cv2.imread(str(cam.image_path), cv2.IMREAD_COLOR)
+            img = cv2.resize(img, (round(cam.width * self.scale), round(cam.height * self.scale)))
+            images.append(img[:, :, ::-1].transpose(2, 0, 1))
+        return {"points": frame.points, "panoptic": frame.panoptic, "pairs": pairs, "images": np.stack(images)}
+
+
+def throughput(dataset: Dataset, workers: int, collate, repeat: int) -> float:
+    """Samples per second over ``repeat`` passes (batch 1; the first pass warms the OS file cache)."""
+    loader = DataLoader(dataset, batch_size=1, shuffle=False, num_workers=workers, collate_fn=collate)
+    for _ in loader:  # warm-up pass (file cache, worker start, reader index)
+        pass
+    start = time.perf_counter()
+    for _ in range(repeat):
+        for _ in loader:
+            pass
+    return repeat * len(dataset) / (time.perf_counter() - start)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_load_bench"))
+    parser.add_argument("--frames", type=int, default=16, help="keyframes generated (one scene).")
+    parser.add_argument("--repeat", type=int, default=2, help="timed passes over the frames.")
+    parser.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
+    args = parser.parse_args(argv)
+
+    root, shards, tokens, version = make_data(args.work, args.frames)
+    online = throughput(OnlineDataset(root, version, tokens), 0, lambda b: b, args.repeat)
+    print(f"online (devkit projection + 6 full-size JPEG decode/resize), 0 workers: {online:7.2f} samples/s")
+    for w in args.workers:
+        rate = throughput(ShardDataset(shards, load_images=True), w, collate_frames, args.repeat)
+        print(f"shards (row-group read + 6 stored JPEG decode + collate), {w} workers: {rate:7.2f} samples/s  "
+              f"({rate / online:5.1f}x online)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""Overfit one generated frame with the tiny preset: the whole chain must reach PQ >= 0.9.
+
+Chain: shards (lcps_prep.synth "test" preset -> lcps_prep prep) -> ShardDataset -> LCPSNet (tiny) ->
+targets -> losses -> Adam -> post-processing -> PanopticEvaluator. No augmentation. Prints the
+loss and PQ every --every steps and stops at the first evaluation with PQ >= --target.
+
+    .venv/bin/python benchmarks/overfit.py [--steps 400] [--every 25] [--work /tmp/lcps_overfit]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch.utils.data import Subset
+
+from lcps_model.config import model_preset
+from lcps_model.data import ShardDataset, collate_frames
+from lcps_model.evaluate import evaluate_dataset
+from lcps_model.losses import LossConfig
+from lcps_model.network import LCPSNet
+from lcps_model.train.step import forward_loss
+
+
+def make_shards(work: Path) -> Path:
+    from lcps_prep.config import PrepConfig
+    from lcps_prep.prep import run_prep
+    from lcps_prep.synth import SynthConfig, generate_nuscenes
+
+    root, shards = work / "synth", work / "shards"
+    if not (shards / "manifest.json").is_file():
+        cfg = dataclasses.replace(SynthConfig.preset("test"), scenes=("scene-0061",), keyframes_per_scene=1,
+                                  lidar_sweeps=False)
+        if not (root / "synth_manifest.json").is_file():
+            generate_nuscenes(cfg, root, overwrite=True)
+        run_prep(PrepConfig(dataset="nuscenes", root=str(root), version=cfg.version, scenes=cfg.scenes), shards,
+                 progress=False)
+    return shards
+
+
+def present_classes(sem: torch.Tensor, inst: torch.Tensor, min_points: int, ignore: int) -> list[int]:
+    """Classes with at least one ground-truth segment of >= min_points points (the ones PQ can score)."""
+    keep = sem != ignore
+    key = sem[keep] * (1 << 40) + inst[keep]
+    segs, counts = torch.unique(key, return_counts=True)
+    return sorted(set((segs[counts >= min_points] // (1 << 40)).tolist()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_overfit"))
+    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--every", type=int, default=25)
+    parser.add_argument("--lr", type=float, default=0.004)
+    parser.add_argument("--target", type=float, default=0.9)
+    parser.add_argument("--model", default="tiny")
+    args = parser.parse_args(argv)
+
+    dataset = ShardDataset(make_shards(args.work))
+    classes = dataset.manifest.classes
+    sample = dataset[0]
+    present = present_classes(sample.sem, sample.inst, int(classes["min_points"]), int(classes["ignore_index"]))
+    names = [classes["names"][c] for c in present]
+    print(f"frame {sample.token}: {sample.num_points} points, {int(sample.inst.unique().numel()) - 1} instances, "
+          f"classes {names}")
+    cfg = dataclasses.replace(model_preset(args.model), num_classes=len(classes["names"]),
+                              thing_classes=tuple(classes["things"]))
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        net = LCPSNet(cfg)
+    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
+    batch = collate_frames([sample])
+    one = Subset(dataset, [0])
+    one.manifest, one.folder = dataset.manifest, dataset.folder
+    start = time.perf_counter()
+    pq = 0.0
+    for step in range(1, args.steps + 1):
+        net.train()
+        terms, _ = forward_loss(net, batch, cfg, LossConfig())
+        optimizer.zero_grad(set_to_none=True)
+        terms.total.backward()
+        optimizer.step()
+        if step % args.every == 0 or step == args.steps:
+            res = evaluate_dataset(net, one, torch.device("cpu"), progress=False)
+            # PQ averages all 16 classes (absent ones count 0), which caps it on one frame; the target
+            # applies to the classes the frame holds.
+            pq = sum(res.per_class[n]["pq"] for n in names) / len(names)
+            loss = ", ".join(f"{k} {v:.3f}" for k, v in terms.as_dict().items())
+            print(f"step {step:4d}  {time.perf_counter() - start:6.1f} s  PQ(present) {100 * pq:5.1f}  PQ(all 16) {100 * res.pq:5.1f}  "
+                  f"PQ_th {100 * res.pq_th:5.1f}  PQ_st {100 * res.pq_st:5.1f}  mIoU {100 * res.miou:5.1f}  ({loss})",
+                  flush=True)
+            if pq >= args.target:
+                break
+    print(f"final PQ over present classes {100 * pq:.1f} (target {100 * args.target:.0f}) after {step} steps, "
+          f"{time.perf_counter() - start:.0f} s")
+    return 0 if pq >= args.target else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

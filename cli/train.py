@@ -1,0 +1,112 @@
+"""`lcps-train`: train the LiDAR-only LCPS baseline on shard folders (torchrun for multi-GPU / multi-node).
+
+Examples::
+
+    lcps-train shards/train/                                   # preset from the manifest, new runs/<time>
+    lcps-train shards/train --val shards/val --out runs/a --preset tiny --max-steps 200 --set augment.flip_x_prob=0
+    lcps-train shards/train --out runs/a --resume               # continue exactly where last.pt left off
+    torchrun --nproc_per_node 4 -m cli.train shards/train --val shards/val --out runs/ddp --set sync_bn=true
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, help="Train the LCPS LiDAR-only baseline on shard folders.")
+
+_DATASET_PRESET = {"nuscenes": "nuscenes", "semantickitti": "semantickitti"}
+
+
+def _fail(exc: BaseException) -> None:
+    typer.echo(f"lcps-train: error: {exc}", err=True)
+    raise typer.Exit(code=1)
+
+
+def new_run_dir(base: Path) -> Path:
+    """``base/<YYYYmmdd-HHMMSS>`` (with ``-2``, ``-3``... when taken); not created."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    candidate, k = base / stamp, 1
+    while candidate.exists():
+        k += 1
+        candidate = base / f"{stamp}-{k}"
+    return candidate
+
+
+@app.command()
+def train(
+    shards: Path = typer.Argument(..., help="labelled training shard folder (written by lcps-prep)."),
+    val: Optional[Path] = typer.Option(None, "--val", help="labelled shard folder for periodic validation."),
+    out: Optional[Path] = typer.Option(None, "--out", help="run folder; default runs/<timestamp> (required with --resume)."),
+    preset: Optional[str] = typer.Option(None, help="tiny | nuscenes | semantickitti; default from the manifest's dataset."),
+    epochs: Optional[int] = typer.Option(None, min=1, help="epochs (paper: 120)."),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1, help="total optimiser steps (instead of --epochs)."),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1, help="frames per step per process."),
+    lr: Optional[float] = typer.Option(None, help="Adam learning rate (paper: 0.004)."),
+    seed: Optional[int] = typer.Option(None, help="seeds weights, frame order and augmentation."),
+    workers: Optional[int] = typer.Option(None, min=0, help="DataLoader workers (results do not depend on it)."),
+    device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
+    resume: bool = typer.Option(False, "--resume", help="continue the run in --out from its last.pt."),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="config override key=value (repeatable), e.g. augment.flip_x_prob=0."),
+    stop_after: Optional[int] = typer.Option(None, "--stop-after", min=1, help="stop (resumably) after this many total steps."),
+    progress: bool = typer.Option(True, help="tqdm progress bars (rank 0)."),
+) -> None:
+    """Train; writes config.json, metrics.jsonl, last.pt and best.pt (by validation PQ) into the run folder."""
+    from lcps_model.train import NonFiniteLossError, TrainConfig, apply_overrides, train as run_training, train_preset
+    from schemas.manifest import read_manifest
+
+    if epochs is not None and max_steps is not None:
+        _fail(ValueError("pass either --epochs or --max-steps, not both."))
+    try:
+        if resume:
+            if out is None:
+                raise ValueError("--resume needs --out RUN_DIR (the run folder to continue).")
+            changed = [name for name, v in (("--preset", preset), ("--epochs", epochs), ("--max-steps", max_steps),
+                                            ("--batch-size", batch_size), ("--lr", lr), ("--seed", seed),
+                                            ("--set", set_)) if v]
+            if changed:
+                raise ValueError(f"{changed} cannot be combined with --resume: the run continues with its own "
+                                 f"{out / 'config.json'}.")
+            saved = out / "config.json"
+            if not saved.is_file():
+                raise FileNotFoundError(f"{saved}: no run config; is {out} a run folder written by lcps-train?")
+            cfg = TrainConfig.from_dict(json.loads(saved.read_text())["train"])
+        else:
+            if out is None:
+                if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+                    raise ValueError("under torchrun pass --out RUN_DIR so that every rank uses the same run folder.")
+                out = new_run_dir(Path("runs"))
+            name = preset or _DATASET_PRESET.get(read_manifest(shards).dataset)
+            if name is None:
+                raise ValueError(f"{shards}: unknown dataset in the manifest; pass --preset.")
+            cfg = train_preset(name)
+            flags = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr": lr, "seed": seed}
+            cfg = dataclasses.replace(cfg, **{k: v for k, v in flags.items() if v is not None})
+            if max_steps is None and epochs is not None:
+                cfg = dataclasses.replace(cfg, max_steps=None)
+            cfg = apply_overrides(cfg, list(set_ or []))
+        if workers is not None:
+            cfg = dataclasses.replace(cfg, workers=workers)
+        result = run_training(cfg, shards, out, val_folder=val, resume=resume, device=device,
+                              stop_after_steps=stop_after, progress=progress)
+    except (ValueError, OSError, NonFiniteLossError) as exc:
+        _fail(exc)
+    if int(os.environ.get("RANK", "0")) == 0:
+        best = "-" if result.best_pq is None else f"{100 * result.best_pq:.2f}"
+        typer.echo(f"steps {result.step}, epochs {result.epoch}, best val PQ {best}", err=True)
+        typer.echo(str(result.run_dir))
+
+
+def main() -> None:
+    """Console-script entry point (pyproject: lcps-train = "cli.train:main")."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

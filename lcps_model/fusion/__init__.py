@@ -1,0 +1,25 @@
+"""LiDAR-camera fusion modules (SPEC §5).
+
+Public API::
+
+    neighbor_table(query_indices (V, 4), key_indices (U, 4), grid_shape (R, P, Z)) -> (V, 27) int64
+    neighbor_offsets() -> (27, 3) int64 [dr, dp, dz]
+    PVP(dim=128, heads=2)(theta_p (V, C), p_indices (V, 4), theta_im (U, C), im_indices (U, 4),
+                          grid_shape) -> (V, C)
+    SimpleConcat(point_dim=256, pixel_dim=128, out_dim=256)(point_feats (N, 256),
+                 pair_point (P,) int64, pair_pixel_feats (P, 128)) -> (N, 256)
+"""
+
+from lcps_model.fusion.neighbors import CENTER_SLOT, NUM_NEIGHBORS, neighbor_offsets, neighbor_table
+from lcps_model.fusion.pvp import PVP, pair_attention
+from lcps_model.fusion.simple_concat import SimpleConcat
+
+__all__ = [
+    "CENTER_SLOT",
+    "NUM_NEIGHBORS",
+    "PVP",
+    "SimpleConcat",
+    "neighbor_offsets",
+    "neighbor_table",
+    "pair_attention",
+]

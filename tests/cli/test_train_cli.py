@@ -1,0 +1,51 @@
+"""`lcps-train`: plain invocation, options, resume rules, user-facing errors."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from cli.train import app, new_run_dir
+from lcps_model.data.testing import write_tiny_shards
+
+runner = CliRunner()
+
+
+def test_train_then_resume(tmp_path):
+    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=120)
+    run = tmp_path / "run"
+    args = [str(shards), "--out", str(run), "--preset", "tiny", "--max-steps", "2", "--batch-size", "1",
+            "--set", "augment.flip_x_prob=0", "--no-progress"]
+    first = runner.invoke(app, [*args, "--stop-after", "1"])
+    assert first.exit_code == 0, first.output
+    config = json.loads((run / "config.json").read_text())
+    assert config["train"]["augment"]["flip_x_prob"] == 0.0 and config["train"]["batch_size"] == 1
+    again = runner.invoke(app, [str(shards), "--out", str(run), "--resume", "--no-progress"])
+    assert again.exit_code == 0, again.output
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [x["step"] for x in lines] == [1, 2]
+    refused = runner.invoke(app, [str(shards), "--out", str(run), "--resume", "--lr", "1"])
+    assert refused.exit_code == 1 and "cannot be combined with --resume" in refused.output
+
+
+def test_default_run_dir_and_preset_from_manifest(tmp_path, monkeypatch):
+    shards = write_tiny_shards(tmp_path / "s", num_frames=1, points_per_frame=100)
+    monkeypatch.chdir(tmp_path)
+    # the manifest says nuscenes -> nuscenes preset; refuse early by a bad override to keep it fast
+    result = runner.invoke(app, [str(shards), "--set", "lr=-1"])
+    assert result.exit_code == 1 and "lr=-1" in result.output
+    first = new_run_dir(tmp_path / "runs")
+    first.mkdir(parents=True)
+    assert new_run_dir(tmp_path / "runs") != first
+
+
+def test_user_errors_are_one_line(tmp_path):
+    result = runner.invoke(app, [str(tmp_path / "missing"), "--preset", "tiny"])
+    assert result.exit_code == 1 and "manifest" in result.output
+    shards = write_tiny_shards(tmp_path / "s", num_frames=1, points_per_frame=100)
+    both = runner.invoke(app, [str(shards), "--epochs", "1", "--max-steps", "1"])
+    assert both.exit_code == 1 and "either --epochs or --max-steps" in both.output
+    unlabelled = write_tiny_shards(tmp_path / "u", num_frames=1, points_per_frame=100, labelled=False)
+    no_labels = runner.invoke(app, [str(unlabelled), "--preset", "tiny", "--out", str(tmp_path / "r"), "--no-progress"])
+    assert no_labels.exit_code == 1 and "no labels" in no_labels.output
