@@ -4,7 +4,7 @@ Chain: shards (lcps_prep.synth "test" preset -> lcps_prep prep) -> ShardDataset 
 targets -> losses -> Adam -> post-processing -> PanopticEvaluator. No augmentation. Prints the
 loss and PQ every --every steps and stops at the first evaluation with PQ >= --target.
 
-    .venv/bin/python benchmarks/overfit.py [--steps 400] [--every 25] [--work /tmp/lcps_overfit]
+    .venv/bin/python benchmarks/overfit.py [--steps 400] [--every 25] [--azimuth-steps 360] [--work /tmp/lcps_overfit]
 """
 
 from __future__ import annotations
@@ -26,15 +26,15 @@ from lcps_model.network import LCPSNet
 from lcps_model.train.step import forward_loss
 
 
-def make_shards(work: Path) -> Path:
+def make_shards(work: Path, azimuth_steps: int) -> Path:
     from lcps_prep.config import PrepConfig
     from lcps_prep.prep import run_prep
     from lcps_prep.synth import SynthConfig, generate_nuscenes
 
-    root, shards = work / "synth", work / "shards"
+    root, shards = work / f"synth{azimuth_steps}", work / f"shards{azimuth_steps}"
     if not (shards / "manifest.json").is_file():
         cfg = dataclasses.replace(SynthConfig.preset("test"), scenes=("scene-0061",), keyframes_per_scene=1,
-                                  lidar_sweeps=False)
+                                  lidar_sweeps=False, azimuth_steps=azimuth_steps)
         if not (root / "synth_manifest.json").is_file():
             generate_nuscenes(cfg, root, overwrite=True)
         run_prep(PrepConfig(dataset="nuscenes", root=str(root), version=cfg.version, scenes=cfg.scenes), shards,
@@ -58,9 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=0.004)
     parser.add_argument("--target", type=float, default=0.9)
     parser.add_argument("--model", default="tiny")
+    parser.add_argument("--azimuth-steps", type=int, default=360,
+                        help="LiDAR azimuth steps of the generated frame (1080 = full 34 k points; 360 keeps CPU runs short).")
     args = parser.parse_args(argv)
 
-    dataset = ShardDataset(make_shards(args.work))
+    dataset = ShardDataset(make_shards(args.work, args.azimuth_steps))
     classes = dataset.manifest.classes
     sample = dataset[0]
     present = present_classes(sample.sem, sample.inst, int(classes["min_points"]), int(classes["ignore_index"]))

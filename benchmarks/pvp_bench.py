@@ -124,11 +124,12 @@ def official_attention(fused: torch.Tensor, feats: torch.Tensor, mha: torch.nn.M
 
 
 def fmt_bytes(n: float) -> str:
-    for unit in ("B", "KB", "MB", "GB"):
-        if n < 1024 or unit == "GB":
-            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+    """Binary units (KiB = 1024 B)."""
+    for unit in ("B", "KiB", "MiB"):
+        if n < 1024:
+            return f"{n:.1f} {unit}"
         n /= 1024
-    return f"{n:.1f} GB"
+    return f"{n:.1f} GiB"
 
 
 def main() -> None:
@@ -187,18 +188,20 @@ def main() -> None:
     print("V = LiDAR (query) voxels, U = fused voxels, pairs = existing (query, fused neighbour) pairs")
     head = (f"{'V':>7} {'U':>7} {'pairs':>8} | {'search s':>8} {'search mem':>10} | {'fwd s':>6} "
             f"{'fwd mem':>9} | {'fwd+bwd s':>9} {'fwd+bwd mem':>11} | {'official peak':>13} "
-            f"{'official alloc':>14} | {'ratio':>6} {'search':>7}")
+            f"{'official alloc':>14} | {'search':>7} {'fwd':>6} {'fwd+bwd':>7}")
     print(head)
     print("-" * len(head))
     for r in rows:
         ratio = r["off_peak"] / r["m_train"]
         ratio_search = r["off_peak"] / r["m_search"]
+        ratio_fwd = r["off_peak"] / r["m_fwd"]
         print(f"{r['V']:>7} {r['U']:>7} {r['pairs']:>8} | {r['t_search']:>8.3f} {fmt_bytes(r['m_search']):>10} | "
               f"{r['t_fwd']:>6.3f} {fmt_bytes(r['m_fwd']):>9} | {r['t_train']:>9.3f} {fmt_bytes(r['m_train']):>11} | "
-              f"{fmt_bytes(r['off_peak']):>13} {fmt_bytes(r['off_total']):>14} | {ratio:>5.0f}x {ratio_search:>6.0f}x")
+              f"{fmt_bytes(r['off_peak']):>13} {fmt_bytes(r['off_total']):>14} | {ratio_search:>6.0f}x {ratio_fwd:>5.0f}x {ratio:>6.0f}x")
     print("official peak = 5 U^2 bytes alive at once in its search alone (a lower bound of its PVP);")
     print("official alloc = 27 x 6 U^2 bytes allocated by that search per forward (freed offset by offset)")
-    print("ratio = official peak / this PVP's whole fwd+bwd peak; search = official peak / this search's peak")
+    print("last three columns: official peak / this search's peak, / this PVP's forward peak (no grad),")
+    print("/ this PVP's whole forward + backward peak (its (V, C) activations and gradients included)")
     for r in rows:
         if "off_measured" in r:
             print(f"official search measured at U = {r['U']}: peak {fmt_bytes(r['off_measured'])} "

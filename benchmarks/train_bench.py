@@ -10,7 +10,8 @@ the peak is the growth of the process's max RSS (``resource.getrusage``) over th
 model and inputs exist; on CUDA ``torch.cuda.max_memory_allocated``.
 
 Usage: python benchmarks/train_bench.py [--presets tiny nuscenes] [--batches 1 2] [--steps 2]
-       [--device cpu] [--threads N] [--fog]
+       [--warmup 1] [--device cpu] [--threads N] [--fog]
+The nuScenes preset takes minutes per step on a 2-core CPU: use --steps 1 --warmup 0 there.
 """
 
 from __future__ import annotations
@@ -56,8 +57,8 @@ def max_rss_bytes() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux reports KiB
 
 
-def run_case(preset: str, batch_size: int, steps: int, device: str, fog: bool) -> dict:
-    """Time ``steps`` training steps after one warm-up; returns the figures as a dict."""
+def run_case(preset: str, batch_size: int, steps: int, warmup: int, device: str, fog: bool) -> dict:
+    """Time ``steps`` training steps after ``warmup`` untimed ones; returns the figures as a dict."""
     gen = torch.Generator().manual_seed(0)
     cfg = dataclasses.replace(model_preset(preset), use_fog=fog)
     net = LCPSNet(cfg).to(device).train()
@@ -81,13 +82,14 @@ def run_case(preset: str, batch_size: int, steps: int, device: str, fog: bool) -
 
     cuda = device.startswith("cuda")
     rss0 = max_rss_bytes()
-    voxels = step()  # warm-up (rulebook caches, allocator)
+    for _ in range(warmup):  # allocator and thread-pool start-up; rulebooks are rebuilt every step
+        step()
     if cuda:
         torch.cuda.synchronize()
         torch.cuda.reset_peak_memory_stats()
     start = time.perf_counter()
     for _ in range(steps):
-        step()
+        voxels = step()
     if cuda:
         torch.cuda.synchronize()
     seconds = (time.perf_counter() - start) / steps
@@ -105,7 +107,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["tiny", "nuscenes"])
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 2])
-    parser.add_argument("--steps", type=int, default=2, help="timed steps after one warm-up")
+    parser.add_argument("--steps", type=int, default=2, help="timed steps")
+    parser.add_argument("--warmup", type=int, default=1, help="untimed steps before the timed ones")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
     parser.add_argument("--fog", action="store_true", help="include the FOG head")
@@ -114,14 +117,15 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.single:
-        print(json.dumps(run_case(args.presets[0], args.batches[0], args.steps, args.device, args.fog)))
+        print(json.dumps(run_case(args.presets[0], args.batches[0], args.steps, args.warmup, args.device, args.fog)))
         return
     print(f"{'preset':<10} {'batch':>5} {'points':>7} {'voxels':>7} {'params M':>8} "
           f"{'s/step':>7} {'peak MiB':>9}  (device, threads, peak measure)")
     for preset in args.presets:
         for b in args.batches:
             cmd = [sys.executable, __file__, "--single", "--presets", preset, "--batches", str(b),
-                   "--steps", str(args.steps), "--device", args.device, "--threads", str(args.threads)]
+                   "--steps", str(args.steps), "--warmup", str(args.warmup), "--device", args.device,
+                   "--threads", str(args.threads)]
             if args.fog:
                 cmd.append("--fog")
             res = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.splitlines()[-1])

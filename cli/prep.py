@@ -35,6 +35,7 @@ def nuscenes(
     on_error: str = typer.Option("fail", help="fail: stop at a bad frame; skip: record it and go on."),
     frames_per_shard: int = typer.Option(16, min=1, help="keyframes of one scene per shard file."),
     jpeg_quality: int = typer.Option(90, help="quality of the re-encoded images."),
+    fast_decode: bool = typer.Option(False, "--fast-decode", help="scale <= 0.5: decode JPEGs at half size first (faster, other pixels)."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Prep a nuScenes version into shards: ACPA pairs for every keyframe and camera, images re-encoded."""
@@ -47,7 +48,7 @@ def nuscenes(
             dataset="nuscenes", root=str(root), version=version, split=split,
             scenes=tuple(scenes) if scenes else None, image_scale=image_scale, min_depth=min_depth,
             compensation=not no_compensation, on_error=on_error, frames_per_shard=frames_per_shard,
-            jpeg_quality=jpeg_quality,
+            jpeg_quality=jpeg_quality, fast_decode=fast_decode,
         )
         result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress)
     except (ValueError, OSError) as exc:  # PrepError, SchemaVersionError and missing files are all user-facing

@@ -32,6 +32,8 @@ class PrepConfig:
         on_error: "fail" stops at the first unusable frame; "skip" records it and goes on.
         frames_per_shard: at most this many consecutive keyframes of one scene per shard.
         jpeg_quality: quality of the re-encoded images, 1..100.
+        fast_decode: with image_scale <= 0.5, decode JPEGs at half size (DCT scaling) before the
+            INTER_AREA resize: about 2x faster image stage, slightly different pixels.
     """
 
     dataset: str = "nuscenes"
@@ -45,6 +47,7 @@ class PrepConfig:
     on_error: str = "fail"
     frames_per_shard: int = 16
     jpeg_quality: int = 90
+    fast_decode: bool = False
 
     def __post_init__(self) -> None:
         if self.split is not None and self.scenes is not None:

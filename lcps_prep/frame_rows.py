@@ -120,7 +120,9 @@ def encode_images(frame: LidarFrame, config: PrepConfig) -> list[StoredImage]:
     """Decode, resize (INTER_AREA) and re-encode every camera image of a frame, in camera order."""
     images = []
     for cam in frame.cameras:
-        data, w_s, h_s = rescale_image_file(cam.image_path, cam.width, cam.height, config.image_scale, config.jpeg_quality)
+        data, w_s, h_s = rescale_image_file(
+            cam.image_path, cam.width, cam.height, config.image_scale, config.jpeg_quality, config.fast_decode
+        )
         images.append(StoredImage(data=data, width=w_s, height=h_s))
     return images
 
@@ -139,7 +141,7 @@ def build_tables(frame: LidarFrame, alignments: list[CameraAlignment], images: l
     token = frame.lidar_token
     points = pa.Table.from_arrays(
         [
-            pa.array(np.full(n, token, dtype=object), type=pa.string()),
+            pa.repeat(pa.scalar(token, pa.string()), n),
             pa.array(np.arange(n, dtype=np.int32)),
             *[pa.array(np.ascontiguousarray(pts[:, c])) for c in range(5)],
             _label_column(frame.lidarseg, n, pa.uint8()),
@@ -149,14 +151,13 @@ def build_tables(frame: LidarFrame, alignments: list[CameraAlignment], images: l
         schema=points_schema,
     )
 
-    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("point_index", "camera", "u", "v", "depth", "row", "col")}
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in ("point_index", "u", "v", "depth", "row", "col")}
     pairs_per_camera: dict[str, int] = {}
     seen = np.zeros(n, dtype=bool)
     for al, img in zip(alignments, images):
         p, cam = al.pairs, al.camera
         row, col = stored_pixel_index(p.uv, cam.width, cam.height, img.width, img.height)
         cols["point_index"].append(p.point_index.astype(np.int32))
-        cols["camera"].append(np.full(p.point_index.size, cam.channel, dtype=object))
         cols["u"].append(p.uv[:, 0].astype(np.float32))
         cols["v"].append(p.uv[:, 1].astype(np.float32))
         cols["depth"].append(p.depth.astype(np.float32))
@@ -165,9 +166,11 @@ def build_tables(frame: LidarFrame, alignments: list[CameraAlignment], images: l
         pairs_per_camera[cam.channel] = int(p.point_index.size)
         seen[p.point_index] = True
     num_pairs = sum(pairs_per_camera.values())
+    camera = pa.concat_arrays([pa.repeat(pa.scalar(al.camera.channel, pa.string()), al.pairs.point_index.size) for al in alignments])
+    numeric = {name: pa.array(np.concatenate(cols[name])) for name in cols}
     alignment = pa.Table.from_arrays(
-        [pa.array(np.full(num_pairs, token, dtype=object), type=pa.string())]
-        + [pa.array(np.concatenate(cols[f.name]), type=f.type) for f in alignment_schema if f.name != "lidar_token"],
+        [pa.repeat(pa.scalar(token, pa.string()), num_pairs), numeric["point_index"], camera]
+        + [numeric[name] for name in ("u", "v", "depth", "row", "col")],
         schema=alignment_schema,
     )
 

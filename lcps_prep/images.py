@@ -27,8 +27,12 @@ def stored_size(width: int, height: int, scale: float) -> tuple[int, int]:
     return max(1, int(round(width * scale))), max(1, int(round(height * scale)))
 
 
-def read_image_bgr(path: str | os.PathLike) -> np.ndarray:
+def read_image_bgr(path: str | os.PathLike, reduced: bool = False) -> np.ndarray:
     """Decode a JPEG/PNG file.
+
+    Args:
+        path: the image file.
+        reduced: decode at half size (JPEG DCT-domain scaling, about 2x faster; ceil(W/2) x ceil(H/2)).
 
     Returns:
         (H, W, 3) uint8, BGR channel order (OpenCV's).
@@ -40,7 +44,7 @@ def read_image_bgr(path: str | os.PathLike) -> np.ndarray:
         data = np.fromfile(os.fspath(path), dtype=np.uint8)
     except OSError as exc:
         raise PrepError(f"{path}: cannot read camera image ({exc.strerror}); check the dataset root and version.") from None
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    image = cv2.imdecode(data, cv2.IMREAD_REDUCED_COLOR_2 if reduced else cv2.IMREAD_COLOR) if data.size else None
     if image is None:
         raise PrepError(f"{path}: not a decodable JPEG/PNG image ({data.size} bytes); re-download the file.")
     return image
@@ -59,7 +63,7 @@ def decode_jpeg_rgb(data: bytes) -> np.ndarray:
 
 
 def rescale_image_file(
-    path: str | os.PathLike, width: int, height: int, scale: float, quality: int = 90
+    path: str | os.PathLike, width: int, height: int, scale: float, quality: int = 90, fast_decode: bool = False
 ) -> tuple[bytes, int, int]:
     """Decode an image file, resize it to the stored size (INTER_AREA) and re-encode it as JPEG.
 
@@ -70,6 +74,8 @@ def rescale_image_file(
         width, height: the size the dataset records for it, pixels (checked against the file).
         scale: stored size = round(original * scale).
         quality: JPEG quality 1..100.
+        fast_decode: when scale <= 0.5, decode at half size first (DCT scaling), then INTER_AREA;
+            faster, and not bit-identical to the full-size path.
 
     Returns:
         (jpeg_bytes, stored_width, stored_height).
@@ -77,14 +83,16 @@ def rescale_image_file(
     Raises:
         PrepError: unreadable file, or its size differs from the recorded one.
     """
-    image = read_image_bgr(path)
-    if image.shape[:2] != (height, width):
+    reduced = fast_decode and scale <= 0.5
+    image = read_image_bgr(path, reduced)
+    expected = ((height + 1) // 2, (width + 1) // 2) if reduced else (height, width)
+    if image.shape[:2] != expected:
         raise PrepError(
-            f"{path}: image is {image.shape[1]}x{image.shape[0]} but the dataset records {width}x{height}; "
+            f"{path}: image is {image.shape[1]}x{image.shape[0]}{' at half size' if reduced else ''} but the dataset records {width}x{height}; "
             f"the calibration would not match it. Check that the file belongs to this dataset version."
         )
     w_s, h_s = stored_size(width, height, scale)
-    if (w_s, h_s) != (width, height):
+    if (w_s, h_s) != image.shape[1::-1]:
         image = cv2.resize(image, (w_s, h_s), interpolation=cv2.INTER_AREA)
     ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:

@@ -52,8 +52,10 @@ def _panel(frame: FrameData, camera: str, colours_of_pairs: np.ndarray) -> np.nd
     for dr in (0, 1):  # 2x2 dots stay visible at the stored 0.4 scale
         for dc in (0, 1):
             image[np.minimum(row[order] + dr, h - 1), np.minimum(col[order] + dc, w - 1)] = colours_of_pairs[sel][order]
-    cv2.putText(image, camera, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(image, camera, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    font = max(0.25, 0.5 * w / 640)  # the label keeps its share of the panel at any stored size
+    at = (max(2, w // 100), max(8, int(36 * font)))
+    cv2.putText(image, camera, at, cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(image, camera, at, cv2.FONT_HERSHEY_SIMPLEX, font, (255, 255, 255), 1, cv2.LINE_AA)
     return image
 
 

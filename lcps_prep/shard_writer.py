@@ -75,7 +75,9 @@ def write_parquet_atomic(path: Path, schema: pa.Schema, row_groups: Sequence[pa.
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     compression = {f.name: ("none" if f.type == pa.binary() else COMPRESSION) for f in schema}
-    with pq.ParquetWriter(tmp, schema, compression=compression, write_statistics=True) as writer:
+    # Dictionary pages only for strings: on float columns they cost 2x the write time and grow the file.
+    dictionary = [f.name for f in schema if f.type == pa.string()]
+    with pq.ParquetWriter(tmp, schema, compression=compression, use_dictionary=dictionary, write_statistics=True) as writer:
         for table in row_groups:
             writer.write_table(table, row_group_size=max(table.num_rows, 1))
     _fsync_replace(tmp, path)

@@ -9,6 +9,11 @@ Exact sizes for an (h, w) input and stem stride 1 (each stride-2 op maps n -> ce
 layer1 ceil(h/2), layer2 ceil(h/4), layer3 ceil(h/8), layer4 ceil(h/16) (same for w); e.g.
 360 x 640 -> 180 x 320, 90 x 160, 45 x 80, 23 x 40 (the paper's appendix A sizes) and the output is
 (S, out_channels, 180, 320). :meth:`SwiftNetResNet18.output_size` computes it.
+
+As the official code, the decoder has three ladder steps and stops at ``layer1`` (the paper's
+appendix speaks of four up-sampling layers "to the input size"; SPEC §5 and the official code
+give stride 2). With the defaults the branch has 11.79 M parameters, 11.18 M of them the encoder
+(torchvision's resnet18 without ``fc``).
 """
 
 from __future__ import annotations
@@ -34,8 +39,9 @@ class BNReluConv(nn.Sequential):
     def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, bn_momentum: float = 0.1):
         super().__init__()
         self.add_module("norm", nn.BatchNorm2d(in_channels, momentum=bn_momentum))
-        # Not in-place: the input may be a tensor another branch still needs (a skip, the SPP input).
-        self.add_module("relu", nn.ReLU(inplace=False))
+        # In place is safe (it overwrites the fresh BN output, not the unit's input) and saves a
+        # full-resolution copy per unit.
+        self.add_module("relu", nn.ReLU(inplace=True))
         self.add_module("conv", nn.Conv2d(in_channels, out_channels, kernel_size=kernel_size,
                                           padding=kernel_size // 2, bias=False))
 
@@ -78,7 +84,8 @@ class SpatialPyramidPooling(nn.Module):
         for grid, level in zip(self.grids, self.levels):
             pooled = F.adaptive_avg_pool2d(x, (grid, max(1, round(aspect * grid))))
             pyramid.append(_resize(level(pooled), size))
-        return self.fuse(torch.cat(pyramid, dim=1))  # (S, bottleneck + levels * level_channels, h, w)
+        stacked = torch.cat(pyramid, dim=1)  # (S, bottleneck + len(grids) * level_channels, h, w)
+        return self.fuse(stacked)
 
 
 class LadderUpsample(nn.Module):

@@ -73,6 +73,11 @@ class World:
     def ground_class(self, xy: np.ndarray) -> np.ndarray:
         """(N,) uint8 general class of ground points xy (N, 2): road, sidewalk or terrain band."""
         _, d = self.path.road_coords(xy)
+        return self.ground_class_of_offset(d)
+
+    @staticmethod
+    def ground_class_of_offset(d: np.ndarray) -> np.ndarray:
+        """(N,) uint8 general class of ground points at lateral road offsets d (N,) metres."""
         ad = np.abs(d)
         return np.where(ad < ROAD_HALF, C.ROAD, np.where(ad < SIDEWALK_OUTER, C.SIDEWALK, C.TERRAIN)).astype(np.uint8)
 

@@ -87,7 +87,8 @@ def test_load_resnet18_weights_copies_every_tensor(tmp_path: Path, stem_stride: 
         assert torch.equal(encoder_state[key], value), key
     assert report.ignored == ("fc.bias", "fc.weight")
     assert len(report.loaded) == (120 if with_batches_tracked else 100)
-    assert report.kept == (() if with_batches_tracked else tuple(sorted(f"{b}.num_batches_tracked" for b in BN_NAMES)))
+    tracked = tuple(sorted(f"{b}.num_batches_tracked" for b in BN_NAMES))
+    assert report.kept == (() if with_batches_tracked else tracked)
     assert all(torch.equal(v, model.spp.state_dict()[k]) for k, v in spp_before.items())
 
 

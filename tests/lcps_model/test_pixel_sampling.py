@@ -49,7 +49,8 @@ def test_corners_map_to_corner_cells() -> None:
     uv = torch.tensor([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]] * 2, dtype=torch.float32)
     slot = torch.tensor([0, 0, 0, 0, 1, 1, 1, 1])
     out = sample_pixel_features(fmap, slot, uv, torch.tensor([[w, h], [w, h]]))
-    expected = torch.stack([fmap[s, :, r, c] for s, (r, c) in zip(slot.tolist(), [(0, 0), (0, 8), (6, 0), (6, 8)] * 2)])
+    cells = [(0, 0), (0, 8), (6, 0), (6, 8)] * 2  # (row, column) of each corner
+    expected = torch.stack([fmap[s, :, r, c] for s, (r, c) in zip(slot.tolist(), cells)])
     assert torch.equal(out, expected)
 
 
@@ -90,7 +91,8 @@ def test_horizontal_flip_samples_the_same_features() -> None:
     slot = torch.randint(0, 2, (50,), generator=gen)
     sizes = torch.tensor([[w, h], [w, h]])
     out = sample_pixel_features(fmaps, slot, uv, sizes)
-    out_flipped = sample_pixel_features(fmaps.flip(-1), slot, torch.stack([(w - 1) - uv[:, 0], uv[:, 1]], 1), sizes)
+    flipped_uv = torch.stack([(w - 1) - uv[:, 0], uv[:, 1]], dim=1)
+    out_flipped = sample_pixel_features(fmaps.flip(-1), slot, flipped_uv, sizes)
     torch.testing.assert_close(out_flipped, out, rtol=0, atol=1e-5)
 
 

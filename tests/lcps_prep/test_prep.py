@@ -68,9 +68,8 @@ def test_no_compensation_changes_the_front_camera(tmp_path: Path, nuscenes_reald
     frame = ShardReader(tmp_path / "nc").frame(0)
     src = NuScenesReader(nuscenes_realdata, "v1.0-mini").load_frame(frame.lidar_token)
     cam = src.cameras[0]
-    assert np.array_equal(frame.camera(cam.channel)["cam_from_lidar"], np.linalg.inv(cam.ego_from_cam) @ src.ego_from_lidar) or np.allclose(
-        frame.camera(cam.channel)["cam_from_lidar"], np.linalg.inv(cam.ego_from_cam) @ src.ego_from_lidar, atol=1e-12
-    )
+    expected = np.linalg.inv(cam.ego_from_cam) @ src.ego_from_lidar  # ego assumed static between t1 and t2
+    assert np.allclose(frame.camera(cam.channel)["cam_from_lidar"], expected, atol=1e-12)
     assert ShardReader(tmp_path / "nc").manifest.compensation is False
 
 
@@ -83,8 +82,7 @@ def test_workers_do_not_change_the_bytes(tmp_path: Path, fake_nuscenes) -> None:
     assert [s["name"] for s in one.manifest.shards] == [f"part-0000{i}" for i in range(4)]
     frames = ShardReader(tmp_path / "w1").frames
     assert frames.column("frame_index").to_pylist() == list(range(7))
-    assert frames.column("scene_name").to_pylist() == ["scene-0061"] * 4 + ["scene-0103"] * 3 or \
-        frames.column("scene_name").to_pylist() == ["scene-0103"] * 3 + ["scene-0061"] * 4
+    assert frames.column("scene_name").to_pylist() == ["scene-0103"] * 3 + ["scene-0061"] * 4  # scene-table order
     assert ShardReader(tmp_path / "w1").frame(0).points.column("lidarseg").null_count == 0
 
 

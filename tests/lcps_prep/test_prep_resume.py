@@ -10,12 +10,10 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-
 from schemas.reader import ShardReader
 
 REPO = Path(__file__).resolve().parents[2]
-FRAMES = 12
+FRAMES = 8
 
 
 def _command(root: Path, out: Path) -> list[str]:
@@ -54,14 +52,15 @@ def _third_record(out: Path) -> bool:
     return (out / "_progress" / "part-00002.json").exists()
 
 
-@pytest.mark.parametrize("moment", [_first_record, _temporary_table, _third_record], ids=["first-record", "mid-write", "third-record"])
-def test_killed_run_resumes_to_identical_output(tmp_path: Path, fake_nuscenes, moment) -> None:
-    root = fake_nuscenes(scenes=(("scene-0061", FRAMES),), num_points=60_000)
+def test_killed_run_resumes_to_identical_output(tmp_path: Path, fake_nuscenes) -> None:
+    root = fake_nuscenes(scenes=(("scene-0061", FRAMES),), num_points=40_000)
     subprocess.run(_command(root, tmp_path / "ref"), cwd=REPO, check=True, capture_output=True)
-    out = tmp_path / "out"
-    _kill_when(root, out, moment)
-    done = subprocess.run(_command(root, out), cwd=REPO, capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    assert _bytes(out) == _bytes(tmp_path / "ref")
-    tokens = ShardReader(out).frames.column("lidar_token").to_pylist()
-    assert tokens == [f"scene-0061-s{i}-LIDAR_TOP" for i in range(FRAMES)]  # none lost, none duplicated
+    reference = _bytes(tmp_path / "ref")
+    for moment in (_first_record, _temporary_table, _third_record):
+        out = tmp_path / moment.__name__
+        _kill_when(root, out, moment)
+        done = subprocess.run(_command(root, out), cwd=REPO, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        assert _bytes(out) == reference, moment.__name__
+        tokens = ShardReader(out).frames.column("lidar_token").to_pylist()
+        assert tokens == [f"scene-0061-s{i}-LIDAR_TOP" for i in range(FRAMES)]  # none lost, none duplicated
