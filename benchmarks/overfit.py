@@ -58,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=0.004)
     parser.add_argument("--target", type=float, default=0.9)
     parser.add_argument("--model", default="tiny")
+    parser.add_argument("--grid", type=int, nargs=3, default=None, metavar=("R", "P", "Z"),
+                        help="replace the preset's grid shape (the tiny preset's 60x45x8 cells are 1.7 m x 8 deg, "
+                             "coarser than the boundaries between stuff classes).")
     parser.add_argument("--azimuth-steps", type=int, default=360,
                         help="LiDAR azimuth steps of the generated frame (1080 = full 34 k points; 360 keeps CPU runs short).")
     args = parser.parse_args(argv)
@@ -71,6 +74,9 @@ def main(argv: list[str] | None = None) -> int:
           f"classes {names}")
     cfg = dataclasses.replace(model_preset(args.model), num_classes=len(classes["names"]),
                               thing_classes=tuple(classes["things"]))
+    if args.grid is not None:
+        cfg = dataclasses.replace(cfg, grid=dataclasses.replace(cfg.grid, shape=tuple(args.grid)))
+    print(f"model {args.model}, grid {cfg.grid.shape}")
     with torch.random.fork_rng():
         torch.manual_seed(0)
         net = LCPSNet(cfg)
@@ -97,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
                   flush=True)
             if pq >= args.target:
                 break
+    print("per class PQ: " + ", ".join(f"{n} {100 * res.per_class[n]['pq']:.0f}" for n in names))
     print(f"final PQ over present classes {100 * pq:.1f} (target {100 * args.target:.0f}) after {step} steps, "
           f"{time.perf_counter() - start:.0f} s")
     return 0 if pq >= args.target else 1

@@ -1,4 +1,4 @@
-"""`lcps-prep`: dataset -> Parquet shards (nuscenes), shard inspection, overlays, synthetic data.
+"""`lcps-prep`: dataset -> Parquet shards (nuscenes, semantickitti), shard inspection, overlays, synthetic data.
 
 Never imports torch: the prep stage runs on machines without it.
 """
@@ -57,6 +57,46 @@ def nuscenes(
     typer.echo(str(result.out))
 
 
+def _sequence_list(values: Optional[list[str]]) -> Optional[tuple[str, ...]]:
+    """--sequences given repeatedly and/or comma-separated ("08,9") -> ("08", "09"), or None when absent."""
+    from lcps_prep.semantickitti import sequence_name
+
+    if not values:
+        return None
+    return tuple(sequence_name(s) for v in values for s in v.split(",") if s.strip())
+
+
+@app.command()
+def semantickitti(
+    root: Path = typer.Option(..., help="folder holding sequences/ (or its parent holding dataset/sequences/)."),
+    out: Path = typer.Option(..., help="output shard folder (resumed when it holds a run of the same config)."),
+    split: Optional[str] = typer.Option(None, help="official split: train (00-07, 09, 10), val (08), test (11-21)."),
+    sequences: Optional[list[str]] = typer.Option(None, help="sequence names, e.g. 08 (repeat or comma-separate); instead of --split."),
+    workers: int = typer.Option(1, min=1, help="worker processes; the output does not depend on it."),
+    image_scale: float = typer.Option(1.0, help="stored image size = round(original * scale); 1.0 keeps 1241x376."),
+    min_depth: float = typer.Option(0.0, help="metres; pairs need camera depth > min_depth (SPEC §3: > 0)."),
+    on_error: str = typer.Option("fail", help="fail: stop at a bad scan; skip: record it and go on."),
+    frames_per_shard: int = typer.Option(16, min=1, help="scans of one sequence per shard file."),
+    jpeg_quality: int = typer.Option(90, help="quality of the re-encoded images."),
+    progress: bool = typer.Option(True, help="progress bar on stderr."),
+) -> None:
+    """Prep SemanticKITTI sequences into shards: pairs for image_2 / image_3 of every scan, images re-encoded."""
+    from lcps_prep.config import PrepConfig
+    from lcps_prep.prep import run_prep
+    from lcps_prep.prep_manifest import format_summary
+
+    try:
+        config = PrepConfig.preset(
+            "semantickitti", root=str(root), split=split, scenes=_sequence_list(sequences), image_scale=image_scale,
+            min_depth=min_depth, on_error=on_error, frames_per_shard=frames_per_shard, jpeg_quality=jpeg_quality,
+        )
+        result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress)
+    except (ValueError, OSError) as exc:
+        _fail(exc)
+    typer.echo(format_summary(result.manifest, result.seconds, result.shards_written, result.shards_reused), err=True)
+    typer.echo(str(result.out))
+
+
 @app.command()
 def inspect(folder: Path = typer.Argument(..., help="shard folder written by lcps-prep.")) -> None:
     """Schema version, counts, matched-point share per camera, pairs per point, labels, skipped frames."""
@@ -75,7 +115,7 @@ def overlay(
     frame: str = typer.Option("0", help="frame position (0-based) or LiDAR token."),
     out: Path = typer.Option(..., help="PNG to write."),
 ) -> None:
-    """Mosaic of a frame's six stored images with its points coloured by depth (and by class if labelled)."""
+    """Mosaic of a frame's stored images (nuScenes 3x2, KITTI 2x1) with its points coloured by depth (and by class if labelled)."""
     from lcps_prep.overlay import write_overlay
 
     key: int | str = int(frame) if frame.lstrip("-").isdigit() else frame

@@ -78,14 +78,17 @@ def align_camera(
     Returns:
         CameraPairs, point indices ascending.
     """
-    p_cam = apply_transform(cam_from_lidar, points_lidar)
-    depth = p_cam[:, 2]
-    front = depth > min_depth
-    idx = np.flatnonzero(front)
-    uv, _ = project_pinhole(p_cam[idx], intrinsics)
+    p = np.asarray(points_lidar, dtype=np.float64)
+    m = np.asarray(cam_from_lidar, dtype=np.float64)
+    # Depth first, from one row of the transform: most points are behind or beside a camera, so
+    # the full transform and projection run only on the points in front of it.
+    depth_all = p @ m[2, :3] + m[2, 3]
+    idx = np.flatnonzero(depth_all > min_depth)
+    p_cam = apply_transform(m, p[idx])
+    uv, _ = project_pinhole(p_cam, intrinsics)
     inside = (uv[:, 0] >= 0) & (uv[:, 0] <= width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= height - 1)
     keep = idx[inside]
-    return CameraPairs(point_index=keep.astype(np.int32), uv=uv[inside], depth=depth[keep])
+    return CameraPairs(point_index=keep.astype(np.int32), uv=uv[inside], depth=p_cam[inside, 2])
 
 
 def stored_pixel_index(uv: np.ndarray, width: int, height: int, stored_width: int, stored_height: int) -> tuple[np.ndarray, np.ndarray]:

@@ -10,6 +10,15 @@ from typing import Any
 from lcps_prep.errors import PrepError
 
 ON_ERROR_CHOICES = ("fail", "skip")
+DATASETS = ("nuscenes", "semantickitti")
+
+DATASET_DEFAULTS: dict[str, dict[str, Any]] = {
+    "nuscenes": {"version": "v1.0-mini", "image_scale": 0.4, "min_depth": 1.0},
+    # KITTI: no version folder; images are 1241x376 (0.47 MP), so two at full size are still fewer pixels
+    # than six nuScenes images at 0.4; SPEC §3 keeps every point in front of the camera (depth > 0, strict).
+    "semantickitti": {"version": "", "image_scale": 1.0, "min_depth": 0.0},
+}
+"""Named presets: the per-dataset defaults ``PrepConfig.preset`` applies before the caller's overrides."""
 
 
 @dataclass(frozen=True)
@@ -20,12 +29,12 @@ class PrepConfig:
     deliberately not part of it, so the output is byte-identical for any of them.
 
     Attributes:
-        dataset: "nuscenes".
+        dataset: "nuscenes" or "semantickitti".
         root: dataset root folder (absolute after ``resolved()``).
-        version: dataset version folder, e.g. "v1.0-mini".
-        split: official split name (e.g. "mini_train"), or None with an explicit ``scenes`` list
-            (both None: every scene of the version).
-        scenes: explicit scene names, or None.
+        version: dataset version folder, e.g. "v1.0-mini" ("" for SemanticKITTI).
+        split: official split name (e.g. "mini_train"; KITTI "train"/"val"/"test"), or None with an
+            explicit ``scenes`` list (both None: every scene of the version / every sequence).
+        scenes: explicit scene names (KITTI: sequence names "08"), or None.
         image_scale: stored image size = round(original * image_scale), in (0, 1].
         min_depth: metres; a pair needs camera-frame depth > min_depth.
         compensation: apply ACPA ego-motion compensation (False: the ablation).
@@ -50,6 +59,13 @@ class PrepConfig:
     fast_decode: bool = False
 
     def __post_init__(self) -> None:
+        if self.dataset not in DATASETS:
+            raise PrepError(f"dataset must be one of {DATASETS}, got {self.dataset!r}.")
+        if self.dataset == "semantickitti" and self.version:
+            raise PrepError(
+                f"SemanticKITTI has no version folder, got version {self.version!r}; build the config with "
+                f"PrepConfig.preset('semantickitti', ...) (version '', image_scale 1.0, min_depth 0.0)."
+            )
         if self.split is not None and self.scenes is not None:
             raise PrepError(f"choose either a split ({self.split!r}) or a scene list ({list(self.scenes)}), not both.")
         if not (0.0 < float(self.image_scale) <= 1.0):
@@ -62,6 +78,16 @@ class PrepConfig:
             raise PrepError(f"frames_per_shard must be >= 1, got {self.frames_per_shard}.")
         if not (1 <= int(self.jpeg_quality) <= 100):
             raise PrepError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}.")
+
+    @classmethod
+    def preset(cls, dataset: str, **overrides: Any) -> "PrepConfig":
+        """A config with ``dataset``'s defaults (DATASET_DEFAULTS), then ``overrides`` applied.
+
+        ``PrepConfig.preset("semantickitti", root=...)`` gives version "", image_scale 1.0, min_depth 0.0.
+        """
+        if dataset not in DATASET_DEFAULTS:
+            raise PrepError(f"dataset must be one of {DATASETS}, got {dataset!r}.")
+        return cls(dataset=dataset, **{**DATASET_DEFAULTS[dataset], **overrides})
 
     def resolved(self) -> "PrepConfig":
         """A copy with an absolute, normalised root and a tuple scene list."""
@@ -96,4 +122,4 @@ class PrepConfig:
         return cls(**data)
 
 
-__all__ = ["PrepConfig", "ON_ERROR_CHOICES"]
+__all__ = ["PrepConfig", "ON_ERROR_CHOICES", "DATASETS", "DATASET_DEFAULTS"]

@@ -14,14 +14,26 @@ from schemas.reader import ShardReader
 PAIRS_BINS = ("0", "1", "2", "3+")
 
 
+def _label_lookup(classes: dict[str, Any]) -> tuple[str, np.ndarray | None, int]:
+    """(points column, class lookup table or None, mask applied to the stored value before the lookup)."""
+    if "general_to_challenge" in classes:  # nuScenes: lidarseg general class -> challenge class
+        return "lidarseg", np.asarray(classes["general_to_challenge"], dtype=np.int64), -1
+    if "learning_map" in classes:  # SemanticKITTI: lower 16 bits of raw_label -> train id
+        lut = np.zeros(1 << 16, dtype=np.int64)
+        for raw, train in classes["learning_map"].items():
+            lut[int(raw)] = train
+        return "raw_label", lut, 0xFFFF
+    return "lidarseg", None, -1
+
+
 def inspect_shards(folder: str | os.PathLike) -> dict[str, Any]:
     """Statistics of a shard folder, reading only the needed columns of each shard file.
 
     Returns:
         dict with schema_version, dataset, dataset_version, counts (frames, points, pairs,
         matched_points), matched_share_per_camera (camera -> matched points / points),
-        pairs_per_point (histogram over PAIRS_BINS), label_histogram (challenge class name ->
-        points, or None without labels), skipped (manifest list).
+        pairs_per_point (histogram over PAIRS_BINS), label_histogram (training class name ->
+        points: nuScenes challenge classes, SemanticKITTI train ids; None without labels), skipped (manifest list).
     """
     reader = ShardReader(folder)
     m = reader.manifest
@@ -29,14 +41,14 @@ def inspect_shards(folder: str | os.PathLike) -> dict[str, Any]:
     pairs_hist = np.zeros(len(PAIRS_BINS), dtype=np.int64)
     per_camera: dict[str, int] = {c: 0 for c in m.cameras}
     names = m.classes.get("names", [])
-    lut = m.classes.get("general_to_challenge")
+    column, lut, mask = _label_lookup(m.classes)
     label_hist = np.zeros(max(len(names), 1), dtype=np.int64)
     labelled = lut is not None
     points = pairs = matched = 0
     for shard in m.shards:
         name = shard["name"]
         alignment = pq.ParquetFile(folder / "alignment" / f"{name}.parquet")
-        pts = pq.read_table(folder / "points" / f"{name}.parquet", columns=["lidarseg"])
+        pts = pq.read_table(folder / "points" / f"{name}.parquet", columns=[column])
         n = pq.read_table(folder / "frames" / f"{name}.parquet", columns=["num_points"]).column("num_points").to_pylist()
         for rg, num_points in enumerate(n):  # row group rg of every table is frame rg of the shard
             al = alignment.read_row_group(rg, columns=["point_index", "camera"])
@@ -48,9 +60,9 @@ def inspect_shards(folder: str | os.PathLike) -> dict[str, Any]:
             points += num_points
             pairs += al.num_rows
             matched += int((counts > 0).sum())
-        seg = pts.column("lidarseg")
+        seg = pts.column(column)
         if labelled and pts.num_rows and seg.null_count == 0:
-            cls = np.asarray(lut, dtype=np.int64)[seg.to_numpy().astype(np.int64)]
+            cls = lut[seg.to_numpy().astype(np.int64) & mask]
             label_hist += np.bincount(cls, minlength=len(label_hist))[: len(label_hist)]
         elif pts.num_rows:
             labelled = False
@@ -89,7 +101,7 @@ def format_inspection(report: dict[str, Any]) -> str:
     if report["label_histogram"] is None:
         lines.append("labels: none")
     else:
-        lines.append("label histogram (challenge classes):")
+        lines.append("label histogram (training classes):")
         lines += [f"  {name:<22} {k:>10} ({100.0 * k / pts:5.1f} %)" for name, k in report["label_histogram"].items()]
     lines.append(f"skipped frames: {len(report['skipped'])}")
     lines += [f"  {s['scene_name']} {s['lidar_token']}: {s['reason']}" for s in report["skipped"]]

@@ -64,9 +64,11 @@ def _mosaic(frame: FrameData, colours_of_pairs: np.ndarray) -> np.ndarray:
     panels = {c: _panel(frame, c, colours_of_pairs) for c in cams}
     h = max(p.shape[0] for p in panels.values())
     w = max(p.shape[1] for p in panels.values())
+    grid = _grid(cams)
+    columns = max(len(names) for names in grid)  # nuScenes 3x2; SemanticKITTI's stereo pair side by side
     rows = []
-    for names in _grid(cams):
-        tiles = [np.zeros((h, w, 3), np.uint8) for _ in range(3)]
+    for names in grid:
+        tiles = [np.zeros((h, w, 3), np.uint8) for _ in range(columns)]
         for j, name in enumerate(names):
             p = panels[name]
             tiles[j][: p.shape[0], : p.shape[1]] = p
@@ -75,7 +77,7 @@ def _mosaic(frame: FrameData, colours_of_pairs: np.ndarray) -> np.ndarray:
 
 
 def render_overlay(folder: str | os.PathLike, frame: int | str) -> np.ndarray:
-    """Mosaic of a frame's stored images with projected points.
+    """Mosaic of a frame's stored images with projected points (up to three cameras per row).
 
     Top: points coloured by depth. Below (only when the points have labels): coloured by class.
 

@@ -34,7 +34,11 @@ CONFIG_RECORD = "config.json"
 
 
 class FrameReader(Protocol):
-    """What run_prep needs from a dataset reader (lcps_prep.nuscenes.NuScenesReader provides it)."""
+    """What run_prep needs from a dataset reader (NuScenesReader, SemanticKittiReader provide it).
+
+    Optional: ``class_info() -> dict`` (the manifest's classes) and ``manifest_extra(scenes) -> dict``
+    (dataset notes merged into the manifest's ``extra``).
+    """
 
     cameras: Sequence[str]
 
@@ -90,7 +94,11 @@ def open_reader(config: PrepConfig) -> FrameReader:
         from lcps_prep.nuscenes import NuScenesReader
 
         return NuScenesReader(config.root, config.version)
-    raise PrepError(f"unknown dataset {config.dataset!r}; lcps-prep supports 'nuscenes'.")
+    if config.dataset == "semantickitti":
+        from lcps_prep.semantickitti import SemanticKittiReader
+
+        return SemanticKittiReader(config.root)
+    raise PrepError(f"unknown dataset {config.dataset!r}; lcps-prep supports 'nuscenes' and 'semantickitti'.")
 
 
 def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out: Path, on_frame: Callable[[], None] | None = None) -> dict:

@@ -50,6 +50,8 @@ def build_manifest(config: PrepConfig, reader: Any, scenes: Sequence[str], recor
         "frame_index": "position in the selected keyframe list; skipped frames leave gaps",
         "jpeg_quality": config.jpeg_quality,
     }
+    if hasattr(reader, "manifest_extra"):
+        extra.update(reader.manifest_extra(list(scenes)))
     return Manifest(
         schema_version=SCHEMA_VERSION,
         dataset=config.dataset,

@@ -114,14 +114,18 @@ def render_camera(world: World, t: float, global_from_cam: np.ndarray, intrinsic
         general[vv, uu] = cls
 
     hit = hits.prim != MISS
-    base = np.zeros((256, 3))
+    # float32 is plenty for 8-bit colour (it only moves values that round at exactly .5).
+    base = np.zeros((256, 3), dtype=np.float32)
     for g, bgr in C.COLOUR_BGR.items():
         base[g] = bgr
     sky_rows = np.asarray(C.SKY_BGR, dtype=np.float64)[None] * (1.05 - 0.25 * np.arange(height) / max(height - 1, 1))[:, None]
-    colour = base[general] * factor[..., None]
-    colour = np.where(hit[..., None], colour, sky_rows[:, None, :])
+    colour = base[general]
+    colour *= factor.astype(np.float32)[..., None]
+    np.copyto(colour, np.broadcast_to(sky_rows.astype(np.float32)[:, None, :], colour.shape), where=~hit[..., None])
+    np.rint(colour, out=colour)
+    np.clip(colour, 0, 255, out=colour)
     return Render(
-        colour=np.clip(np.rint(colour), 0, 255).astype(np.uint8),
+        colour=colour.astype(np.uint8),
         object_id=(hits.prim + 1).astype(np.int32),  # GROUND -> 0 (GROUND_ID), MISS -> -1 (SKY_ID)
         general=general,
         depth=np.where(hit, hits.depth, 0.0).astype(np.float32),

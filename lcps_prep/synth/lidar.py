@@ -1,13 +1,14 @@
-"""The 32-beam LIDAR_TOP: ray directions, the instantaneous sweep, points and labels."""
+"""A spinning LiDAR (default the 32-beam LIDAR_TOP): ray directions, the instantaneous sweep, points and labels."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from lcps_prep.synth import classes as C
-from lcps_prep.synth.raycast import GROUND, cast, cone_candidates
+from lcps_prep.synth.raycast import GROUND, bounding_radius, cast
 from lcps_prep.synth.rig import LIDAR_ELEVATIONS_DEG
 from lcps_prep.synth.world import World
 
@@ -17,7 +18,7 @@ class Sweep:
     """One LiDAR sweep, treated as instantaneous at its timestamp t1 (no rolling shutter).
 
     Attributes:
-        points: (N, 5) float32 x, y, z (LiDAR frame at t1, metres), intensity (0..255), ring (0..31).
+        points: (N, 5) float32 x, y, z (LiDAR frame at t1, metres), intensity (0..255), ring (0..R-1).
         general: (N,) uint8 general class.
         prim: (N,) int32 primitive index hit, -1 for the ground.
         points_global: (N, 3) float64 exact hit points, global frame at t1, metres.
@@ -29,23 +30,66 @@ class Sweep:
     points_global: np.ndarray
 
 
-def beam_directions(azimuth_steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unit ray directions in the LiDAR frame, azimuth-major (each azimuth holds rings 0..31).
+def beam_directions(azimuth_steps: int, elevations_deg: np.ndarray = LIDAR_ELEVATIONS_DEG) -> tuple[np.ndarray, np.ndarray]:
+    """Unit ray directions in the LiDAR frame, azimuth-major (each azimuth holds all rings).
+
+    Args:
+        azimuth_steps: A, azimuth steps per turn (azimuth j at j * 360 / A degrees from +x).
+        elevations_deg: (R,) beam elevations, degrees, ring r = elevations_deg[r] (default: the
+            32-beam LIDAR_TOP, ring 0 lowest at -30.67 deg).
 
     Returns:
-        dirs: (A * 32, 3) float64 unit vectors.
-        ring: (A * 32,) float32 beam index (0 = lowest elevation, -30.67 deg).
+        dirs: (A * R, 3) float64 unit vectors.
+        ring: (A * R,) float32 beam index.
     """
     az = np.arange(azimuth_steps) * (2 * np.pi / azimuth_steps)
-    el = np.radians(LIDAR_ELEVATIONS_DEG)
+    el = np.radians(np.asarray(elevations_deg, dtype=np.float64))
     az_g, el_g = np.meshgrid(az, el, indexing="ij")
     dirs = np.stack([np.cos(el_g) * np.cos(az_g), np.cos(el_g) * np.sin(az_g), np.sin(el_g)], axis=-1)
     ring = np.broadcast_to(np.arange(el.size, dtype=np.float32), az_g.shape)
     return dirs.reshape(-1, 3), ring.reshape(-1).copy()
 
 
+def beam_candidates(global_from_lidar: np.ndarray, world: World, centre: np.ndarray, azimuth_steps: int,
+                    elevations_deg: np.ndarray, max_range: float) -> Callable[[int], "np.ndarray | None"]:
+    """Culling for ``cast`` on the azimuth-major beam grid: the rays whose azimuth and elevation
+    fall within the primitive's bounding sphere as seen from the LiDAR (a conservative superset).
+
+    Every point of a sphere at horizontal distance rho > r (LiDAR frame) lies within asin(r / rho)
+    of the centre's azimuth, and within asin(r / dist) of its elevation; a ray keeps its azimuth
+    and elevation along its length, so no ray outside both windows can hit the primitive.
+    """
+    el = np.radians(np.asarray(elevations_deg, dtype=np.float64))
+    n_rings = el.size
+    step = 2 * np.pi / azimuth_steps
+    rel = (centre - global_from_lidar[:3, 3]) @ global_from_lidar[:3, :3]  # LiDAR frame
+    radius = bounding_radius(world)
+    dist = np.linalg.norm(rel, axis=1)
+    rho = np.hypot(rel[:, 0], rel[:, 1])
+    everything = np.arange(azimuth_steps * n_rings)
+
+    def select(k: int) -> "np.ndarray | None":
+        r = radius[k] * 1.001 + 1e-6
+        if dist[k] - r > max_range:
+            return None
+        if dist[k] <= r:
+            return everything
+        el_c, half_el = np.arcsin(rel[k, 2] / dist[k]), np.arcsin(r / dist[k])
+        rings = np.flatnonzero(np.abs(el - el_c) <= half_el + 1e-9)
+        if rho[k] <= r:
+            az = np.arange(azimuth_steps)
+        else:
+            az_c, half_az = np.arctan2(rel[k, 1], rel[k, 0]), np.arcsin(r / rho[k])
+            lo, hi = int(np.floor((az_c - half_az) / step)) - 1, int(np.ceil((az_c + half_az) / step)) + 1
+            az = np.arange(lo, hi + 1) % azimuth_steps if hi - lo + 1 < azimuth_steps else np.arange(azimuth_steps)
+        return (az[:, None] * n_rings + rings[None, :]).ravel()
+
+    return select
+
+
 def lidar_sweep(world: World, t: float, global_from_lidar: np.ndarray, azimuth_steps: int,
-                max_range: float, intensity_noise: float, rng: np.random.Generator) -> Sweep:
+                max_range: float, intensity_noise: float, rng: np.random.Generator,
+                elevations_deg: np.ndarray = LIDAR_ELEVATIONS_DEG) -> Sweep:
     """Ray cast one sweep from the LiDAR pose at t with the world frozen at t.
 
     Args:
@@ -54,15 +98,17 @@ def lidar_sweep(world: World, t: float, global_from_lidar: np.ndarray, azimuth_s
         azimuth_steps: azimuth steps per turn; max_range: metres (farther hits are dropped).
         intensity_noise: std of the Gaussian intensity noise, identical for every class.
         rng: draws the intensity noise.
+        elevations_deg: (R,) beam elevations (default the 32-beam LIDAR_TOP).
 
     Returns:
         Sweep with only the rays that hit something within max_range.
     """
-    dirs_l, ring = beam_directions(azimuth_steps)
+    dirs_l, ring = beam_directions(azimuth_steps, elevations_deg)
     rot, origin = global_from_lidar[:3, :3], global_from_lidar[:3, 3]
     dirs_g = dirs_l @ rot.T
     centre, yaw = world.state(t)
-    hits = cast(origin, dirs_g, world, centre, yaw, cone_candidates(origin, dirs_g, world, centre, max_range))
+    select = beam_candidates(global_from_lidar, world, centre, azimuth_steps, elevations_deg, max_range)
+    hits = cast(origin, dirs_g, world, centre, yaw, select)
     keep = np.flatnonzero(hits.t <= max_range)
     rng_t = hits.t[keep]
     prim = hits.prim[keep]

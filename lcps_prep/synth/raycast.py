@@ -77,31 +77,6 @@ def ray_cylinder(origin: np.ndarray, dirs: np.ndarray, centre: np.ndarray, radiu
     return np.minimum(np.where(ok_side, t_side, np.inf), np.where(ok_cap, t_cap, np.inf))
 
 
-def surface_normals(world: World, centre: np.ndarray, yaw: np.ndarray, prim: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(N, 3) float64 global unit outward normals at hit points (N, 3) on primitives prim (N,);
-    ground (-1) gives +z, misses (-2) give zeros."""
-    normal = np.zeros_like(points)
-    normal[prim == GROUND, 2] = 1.0
-    m = prim >= 0
-    k = prim[m]
-    rel = points[m] - centre[k]
-    c, s = np.cos(yaw[k]), np.sin(yaw[k])
-    local = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], axis=1)
-    half = world.half[k]
-    box = world.kind[k] == BOX
-    ratio = np.abs(local) / half
-    radial = np.hypot(local[:, 0], local[:, 1]) / half[:, 0]
-    ratio[~box, 0], ratio[~box, 1] = radial[~box], -1.0
-    axis = np.argmax(ratio, axis=1)
-    n_local = np.zeros_like(local)
-    rows = np.arange(k.size)
-    n_local[rows, axis] = np.sign(local[rows, axis])
-    side = ~box & (axis == 0)
-    n_local[side, :2] = local[side, :2] / np.maximum(np.hypot(local[side, 0], local[side, 1]), 1e-12)[:, None]
-    normal[m] = np.stack([c * n_local[:, 0] - s * n_local[:, 1], s * n_local[:, 0] + c * n_local[:, 1], n_local[:, 2]], axis=1)
-    return normal
-
-
 def ray_ground(origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """(N,) float64 parameter of the hit with the plane z = 0 from above, inf otherwise."""
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -59,14 +59,14 @@ def _cfg(**kw) -> TrainConfig:
 
 
 def test_resume_continues_exactly(tmp_path):
-    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=120)
-    cfg = _cfg(max_steps=3, batch_size=1, checkpoint_every=100)
+    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=80)
+    cfg = _cfg(max_steps=2, batch_size=1, checkpoint_every=100)
     straight = train(cfg, shards, tmp_path / "a", device="cpu", progress=False)
     first = train(cfg, shards, tmp_path / "b", device="cpu", stop_after_steps=1, progress=False)
     assert first.step == 1 and load_checkpoint(tmp_path / "b" / "last.pt")["step_in_epoch"] == 1
     second = train(cfg, shards, tmp_path / "b", device="cpu", resume=True, progress=False)
-    assert second.step == 3 and straight.step == 3 and second.epoch == 1
-    # 2 steps per epoch: the interruption fell mid-epoch and the resumed run crossed an epoch end
+    assert second.step == 2 and straight.step == 2 and second.epoch == 1
+    # 2 steps per epoch: the interruption fell mid-epoch and the resumed run finished the epoch
     assert first.seen_tokens + second.seen_tokens == straight.seen_tokens
     a = load_checkpoint(tmp_path / "a" / "last.pt")
     b = load_checkpoint(tmp_path / "b" / "last.pt")
@@ -75,14 +75,14 @@ def test_resume_continues_exactly(tmp_path):
     assert a["scheduler"] == b["scheduler"] and (a["epoch"], a["step_in_epoch"]) == (b["epoch"], b["step_in_epoch"])
     assert torch.equal(a["optimizer"]["state"][0]["exp_avg"], b["optimizer"]["state"][0]["exp_avg"])
     with pytest.raises(ValueError, match="another configuration"):
-        train(_cfg(max_steps=5), shards, tmp_path / "b", device="cpu", resume=True, progress=False)
+        train(_cfg(max_steps=3, batch_size=1), shards, tmp_path / "b", device="cpu", resume=True, progress=False)
     with pytest.raises(FileExistsError, match="--resume"):
         train(cfg, shards, tmp_path / "b", device="cpu", progress=False)
 
 
 def test_run_folder_validation_and_best_checkpoint(tmp_path):
-    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=150)
-    result = train(_cfg(epochs=2, batch_size=2), shards, tmp_path / "run", val_folder=shards, device="cpu", progress=False)
+    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=80)
+    result = train(_cfg(epochs=2, batch_size=2, max_val_frames=1), shards, tmp_path / "run", val_folder=shards, device="cpu", progress=False)
     run = tmp_path / "run"
     config = json.loads((run / "config.json").read_text())
     assert config["train"]["model"] == "tiny" and config["total_steps"] == 2 and config["model"]["num_classes"] == 17

@@ -1,0 +1,78 @@
+"""Configuration of the generated SemanticKITTI-layout dataset (frozen dataclass with named presets)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+
+@dataclass(frozen=True)
+class KittiSynthConfig:
+    """What to generate. Geometry in metres, angles in radians, speeds in m/s, times in seconds.
+
+    Attributes:
+        seed: the only source of randomness (``np.random.default_rng(seed)``).
+        sequences: two-digit sequence names, one generated street each (train 00-07, 09, 10;
+            val 08; test 11-21; labels are written for every sequence).
+        scans_per_sequence: velodyne scans per sequence, 10 Hz.
+        width, height: image_2 / image_3 size, pixels (P0..P3 are scaled from 1241x376).
+        ego_speed, yaw_rate: constant ego motion (a circular arc, a line when yaw_rate is 0).
+        azimuth_steps: azimuth steps per turn of the 64-beam HDL-64E.
+        max_range: metres; farther hits are dropped.
+        intensity_noise: std of the intensity noise on the 0..255 scale (remission = intensity / 255).
+        n_moving, n_far: moving things and far things per sequence (as in the nuScenes generator).
+        write_truth: write synth_truth/<seq>/<scan>.npz (true pixels, visibility) per scan.
+        write_truth_images: also write the object-id / depth renders of both cameras per scan.
+    """
+
+    seed: int = 0
+    sequences: tuple[str, ...] = ("00", "08")
+    scans_per_sequence: int = 3
+    width: int = 1241
+    height: int = 376
+    ego_speed: float = 9.0
+    yaw_rate: float = 0.04
+    azimuth_steps: int = 2048
+    max_range: float = 80.0
+    intensity_noise: float = 1.5
+    n_moving: int = 6
+    n_far: int = 6
+    write_truth: bool = True
+    write_truth_images: bool = False
+
+    @staticmethod
+    def preset(name: str) -> "KittiSynthConfig":
+        """A named configuration.
+
+        "test": sequences 00 (train) and 08 (val), 3 scans each, 310x94 images, 512 azimuth
+        steps (about 25 k points per scan), truth images on (fast: a few seconds).
+        "default": 1241x376, 2048 azimuth steps (about 100 k points), 3 scans per sequence.
+        """
+        base = KittiSynthConfig()
+        presets = {
+            "test": replace(base, width=310, height=94, azimuth_steps=512, write_truth_images=True),
+            "default": base,
+        }
+        if name not in presets:
+            raise ValueError(f"Unknown KittiSynthConfig preset {name!r}; choose one of {sorted(presets)}.")
+        return presets[name]
+
+    def validate(self) -> None:
+        """Raise ValueError naming the field when a value cannot produce a dataset."""
+        if not self.sequences or len(set(self.sequences)) != len(self.sequences):
+            raise ValueError(f"KittiSynthConfig.sequences must be non-empty and unique, got {self.sequences}.")
+        for s in self.sequences:
+            if not (isinstance(s, str) and len(s) == 2 and s.isdigit()):
+                raise ValueError(f"KittiSynthConfig.sequences: {s!r} is not a two-digit sequence name like '08'.")
+        if self.scans_per_sequence < 1:
+            raise ValueError(f"KittiSynthConfig.scans_per_sequence must be >= 1, got {self.scans_per_sequence}.")
+        if self.width < 16 or self.height < 9:
+            raise ValueError(f"KittiSynthConfig image size must be at least 16x9, got {self.width}x{self.height}.")
+        if self.azimuth_steps < 8:
+            raise ValueError(f"KittiSynthConfig.azimuth_steps must be >= 8, got {self.azimuth_steps}.")
+        if self.ego_speed < 0 or self.max_range <= 1.0:
+            raise ValueError(f"KittiSynthConfig needs ego_speed >= 0 and max_range > 1 m, "
+                             f"got {self.ego_speed} and {self.max_range}.")
+        if abs(self.yaw_rate) > 1e-9 and self.ego_speed / abs(self.yaw_rate) < 60.0:
+            raise ValueError(f"KittiSynthConfig: turn radius ego_speed/yaw_rate = "
+                             f"{self.ego_speed / abs(self.yaw_rate):.1f} m is below 60 m; the roadside "
+                             f"world would fold over. Lower yaw_rate or raise ego_speed.")
