@@ -67,10 +67,11 @@ class OnlineDataset(Dataset):
         if self._reader is None:  # the official dataset holds a NuScenes object per worker
             self._reader = NuScenesReader(self.root, self.version)
         frame = self._reader.load_frame(self.tokens[i])
-        pts = frame.points[:, :3].T.astype(np.float32)  # (3, N) like the devkit's LidarPointCloud
         pairs, images = [], []
         for cam in frame.cameras:
-            p = pts.copy()
+            # map_pointcloud_to_image also reloads the point cloud file per camera; only the copy is
+            # emulated here, which favours the online path.
+            p = np.ascontiguousarray(frame.points[:, :3].T, dtype=np.float32)  # (3, N)
             for transform in (frame.ego_from_lidar, frame.global_from_ego):
                 p = transform[:3, :3].astype(np.float32) @ p + transform[:3, 3:4].astype(np.float32)
             for transform in (cam.global_from_ego, cam.ego_from_cam):
@@ -114,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
         rate = throughput(ShardDataset(shards, load_images=True), w, collate_frames, args.repeat)
         print(f"shards (row-group read + 6 stored JPEG decode + collate), {w} workers: {rate:7.2f} samples/s  "
               f"({rate / online:5.1f}x online)")
+    rate = throughput(ShardDataset(shards, load_images=False), 0, collate_frames, args.repeat)
+    print(f"shards without images (what the LiDAR-only baseline reads), 0 workers: {rate:7.2f} samples/s  "
+          f"({rate / online:5.1f}x online)")
     return 0
 
 

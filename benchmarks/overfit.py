@@ -1,5 +1,6 @@
 """Overfit one generated frame with the tiny preset: the whole chain must reach PQ >= 0.9.
 
+Model: the tiny preset's layer widths on a 120x90x16 grid (``--grid``; see its help for why not 60x45x8).
 Chain: shards (lcps_prep.synth "test" preset -> lcps_prep prep) -> ShardDataset -> LCPSNet (tiny) ->
 targets -> losses -> Adam -> post-processing -> PanopticEvaluator. No augmentation. Prints the
 loss and PQ every --every steps and stops at the first evaluation with PQ >= --target.
@@ -58,9 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=0.004)
     parser.add_argument("--target", type=float, default=0.9)
     parser.add_argument("--model", default="tiny")
-    parser.add_argument("--grid", type=int, nargs=3, default=None, metavar=("R", "P", "Z"),
-                        help="replace the preset's grid shape (the tiny preset's 60x45x8 cells are 1.7 m x 8 deg, "
-                             "coarser than the boundaries between stuff classes).")
+    parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),
+                        help="grid shape replacing the preset's (default 120 90 16, the CI size of SPEC §12). "
+                             "The tiny preset's own 60x45x8 cells (1.7 m x 8 deg) are coarser than the "
+                             "boundaries between stuff classes and plateau near PQ 0.82 on one frame.")
     parser.add_argument("--azimuth-steps", type=int, default=360,
                         help="LiDAR azimuth steps of the generated frame (1080 = full 34 k points; 360 keeps CPU runs short).")
     args = parser.parse_args(argv)
@@ -74,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
           f"classes {names}")
     cfg = dataclasses.replace(model_preset(args.model), num_classes=len(classes["names"]),
                               thing_classes=tuple(classes["things"]))
-    if args.grid is not None:
+    if args.grid:
         cfg = dataclasses.replace(cfg, grid=dataclasses.replace(cfg.grid, shape=tuple(args.grid)))
     print(f"model {args.model}, grid {cfg.grid.shape}")
     with torch.random.fork_rng():

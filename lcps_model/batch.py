@@ -1,4 +1,5 @@
-"""Typed network input: a ragged batch of LiDAR frames as concatenated points plus a frame index."""
+"""Typed network input: a ragged batch of LiDAR frames as concatenated points plus a frame index
+(``PointBatch``), and the same with camera images and point-pixel pairs (``CameraPointBatch``)."""
 
 from __future__ import annotations
 
@@ -60,3 +61,83 @@ class PointBatch:
         """A copy with the point tensors on ``device``; subclasses must move their own tensor fields."""
         return replace(self, xyz=self.xyz.to(device), intensity=self.intensity.to(device),
                        batch_index=self.batch_index.to(device))
+
+
+@dataclass(frozen=True)
+class CameraPointBatch(PointBatch):
+    """A :class:`PointBatch` plus the camera images and point-pixel pairs the fused network reads.
+
+    Attributes (besides ``PointBatch``'s; K = camera slots per frame, the manifest's cameras):
+        images: (B, K, 3, h, w) uint8 RGB stored images (prep's 0.4-scaled JPEGs, decoded), one
+            stored size for the whole batch; a missing camera's slot holds anything (zeros).
+        camera_valid: (B, K) bool, the frame has an image for this slot. Invalid slots are not run
+            through the image branch; pairs that name one are dropped and counted
+            (``NetOutput.dropped_pairs``).
+        camera_size: (B, K, 2) int64 ORIGINAL (width, height) of each camera in pixels (the size
+            ``pair_uv`` refers to; >= 2 for valid slots).
+        pair_point: (P,) int64 row in this batch's points of each point-camera pair.
+        pair_camera: (P,) int64 camera slot in ``[0, K)`` of each pair; its frame is
+            ``batch_index[pair_point]``. A point seen by several cameras has several pairs.
+        pair_uv: (P, 2) float32 (u, v) in original-image pixels (pixel centres at integers).
+
+    Raises:
+        ValueError: on wrong shapes, dtypes, devices or out-of-range pair rows / slots.
+    """
+
+    images: Tensor
+    camera_valid: Tensor
+    camera_size: Tensor
+    pair_point: Tensor
+    pair_camera: Tensor
+    pair_uv: Tensor
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        b = self.batch_size
+        if self.images.ndim != 5 or self.images.shape[0] != b or self.images.shape[2] != 3 \
+                or self.images.dtype != torch.uint8:
+            raise ValueError(f"CameraPointBatch.images must be ({b}, K, 3, h, w) uint8 RGB; got "
+                             f"{tuple(self.images.shape)} {self.images.dtype}")
+        k = self.images.shape[1]
+        if self.camera_valid.shape != (b, k) or self.camera_valid.dtype != torch.bool:
+            raise ValueError(f"CameraPointBatch.camera_valid must be ({b}, {k}) bool; got "
+                             f"{tuple(self.camera_valid.shape)} {self.camera_valid.dtype}")
+        if self.camera_size.shape != (b, k, 2) or self.camera_size.dtype != torch.int64:
+            raise ValueError(f"CameraPointBatch.camera_size must be ({b}, {k}, 2) int64 (width, height); got "
+                             f"{tuple(self.camera_size.shape)} {self.camera_size.dtype}")
+        p = self.pair_point.shape[0] if self.pair_point.ndim == 1 else -1
+        if self.pair_point.ndim != 1 or self.pair_point.dtype != torch.int64:
+            raise ValueError(f"CameraPointBatch.pair_point must be (P,) int64; got "
+                             f"{tuple(self.pair_point.shape)} {self.pair_point.dtype}")
+        if self.pair_camera.shape != (p,) or self.pair_camera.dtype != torch.int64:
+            raise ValueError(f"CameraPointBatch.pair_camera must be ({p},) int64; got "
+                             f"{tuple(self.pair_camera.shape)} {self.pair_camera.dtype}")
+        if self.pair_uv.shape != (p, 2) or self.pair_uv.dtype != torch.float32:
+            raise ValueError(f"CameraPointBatch.pair_uv must be ({p}, 2) float32 original-image pixels; got "
+                             f"{tuple(self.pair_uv.shape)} {self.pair_uv.dtype}")
+        tensors = (self.images, self.camera_valid, self.camera_size, self.pair_point, self.pair_camera,
+                   self.pair_uv)
+        devices = {t.device for t in tensors} | {self.xyz.device}
+        if len(devices) != 1:
+            raise ValueError(f"CameraPointBatch tensors must share one device; got {sorted(map(str, devices))}")
+        if p > 0:
+            lo, hi = int(self.pair_point.min()), int(self.pair_point.max())
+            if lo < 0 or hi >= self.num_points:
+                raise ValueError(f"CameraPointBatch.pair_point must lie in [0, {self.num_points}) (point rows); "
+                                 f"got [{lo}, {hi}]")
+            lo, hi = int(self.pair_camera.min()), int(self.pair_camera.max())
+            if lo < 0 or hi >= k:
+                raise ValueError(f"CameraPointBatch.pair_camera must lie in [0, {k}) (camera slots); got [{lo}, {hi}]")
+
+    @property
+    def num_pairs(self) -> int:
+        """P, point-camera pairs over all frames."""
+        return int(self.pair_point.shape[0])
+
+    def to(self, device: torch.device | str) -> "CameraPointBatch":
+        """A copy with every tensor on ``device``."""
+        return replace(self, xyz=self.xyz.to(device), intensity=self.intensity.to(device),
+                       batch_index=self.batch_index.to(device), images=self.images.to(device),
+                       camera_valid=self.camera_valid.to(device), camera_size=self.camera_size.to(device),
+                       pair_point=self.pair_point.to(device), pair_camera=self.pair_camera.to(device),
+                       pair_uv=self.pair_uv.to(device))

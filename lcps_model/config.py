@@ -2,12 +2,24 @@
 
 Class counts here are defaults for a dataset; the training command replaces them with the class
 block of the shard manifest (``dataclasses.replace(cfg, num_classes=..., thing_classes=...)``).
+
+Every fusion part is a switch (``fusion``, ``sara``, ``use_fog``), so the paper's ablation rows
+(SPEC §10) are presets: ``<family>-baseline`` (LiDAR only), ``<family>-sc`` (ACPA + SC),
+``<family>-pvp`` (ACPA + PVP), ``<family>-sara-pvp`` (ACPA + SARA + PVP) and ``<family>-full``
+(+ FOG) for the families ``nuscenes``, ``semantickitti`` and ``tiny``. The bare dataset names
+``nuscenes`` and ``semantickitti`` are the full model; the bare ``tiny`` stays the LiDAR-only
+CPU smoke preset (what the test suite and the demo train without images). The ACPA ablation
+(no asynchronous compensation) is a property of the shards (``lcps-prep nuscenes
+--no-compensation``), not of the model.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+
+FUSION_MODES: tuple[str, ...] = ("none", "sc", "pvp")
+"""``ModelConfig.fusion`` values: no image branch, simple concatenation, point-to-voxel propagation."""
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -83,6 +95,18 @@ class ModelConfig:
         bev_head_channels: hidden widths of the 3x3 conv layers of each BEV head (center, offset,
             FOG) before its final 1x1 conv.
         use_fog: add the FOG head (class-agnostic foreground BEV logit, 1 channel).
+        fusion: "none" (LiDAR only, no image branch), "sc" (ACPA pixel features concatenated to
+            the point MLP features, SC) or "pvp" (fused pair features propagated to the cylinder
+            voxels by PVP); see ``lcps_model.fusion.lcps_fusion``.
+        sara: add SARA region features to each pair (needs ``fusion != "none"``) and the L_2D
+            pixel classifier.
+        image_channels: width of the image branch output (SwiftNet SPP and ladder; 128 paper).
+        image_stem_stride: ResNet-18 ``conv1`` stride: 1 official (output stride 2 of the stored
+            image), 2 torchvision stem (output stride 4, about 4x cheaper).
+        sara_tau: SARA's gate threshold on the normalised CAM (0.7 paper).
+        sara_use_gt_class: in training, pairs take the region of their point's label instead of
+            the predicted pixel class (the paper allows both; default predicted).
+        pvp_heads: attention heads of PVP (2 official); must divide ``voxel_feature_dim``.
     """
 
     grid: GridConfig = field(default_factory=GridConfig)
@@ -94,6 +118,13 @@ class ModelConfig:
     backbone_channels: tuple[int, int, int, int, int] = (32, 64, 128, 256, 512)
     bev_head_channels: tuple[int, ...] = (64,)
     use_fog: bool = False
+    fusion: str = "none"
+    sara: bool = False
+    image_channels: int = 128
+    image_stem_stride: int = 1
+    sara_tau: float = 0.7
+    sara_use_gt_class: bool = False
+    pvp_heads: int = 2
 
     def __post_init__(self) -> None:
         for name in ("thing_classes", "point_mlp", "backbone_channels", "bev_head_channels"):
@@ -112,6 +143,18 @@ class ModelConfig:
                f"{self.voxel_feature_dim}, {self.backbone_in_dim}")
         _check(all(c >= 1 for c in self.bev_head_channels),
                f"ModelConfig.bev_head_channels must be positive widths; got {self.bev_head_channels}")
+        _check(self.fusion in FUSION_MODES,
+               f"ModelConfig.fusion must be one of {FUSION_MODES}; got {self.fusion!r}")
+        _check(not self.sara or self.fusion != "none",
+               "ModelConfig.sara=True needs an image fusion (fusion='sc' or 'pvp'); got fusion='none'")
+        _check(isinstance(self.image_channels, int) and self.image_channels >= 1,
+               f"ModelConfig.image_channels must be an int >= 1; got {self.image_channels!r}")
+        _check(self.image_stem_stride in (1, 2),
+               f"ModelConfig.image_stem_stride must be 1 (official) or 2 (torchvision); got {self.image_stem_stride!r}")
+        _check(0.0 <= self.sara_tau < 1.0, f"ModelConfig.sara_tau must lie in [0, 1); got {self.sara_tau}")
+        _check(self.pvp_heads >= 1 and self.voxel_feature_dim % self.pvp_heads == 0,
+               f"ModelConfig.pvp_heads ({self.pvp_heads}) must be >= 1 and divide voxel_feature_dim "
+               f"({self.voxel_feature_dim})")
 
     @property
     def point_feature_dim(self) -> int:
@@ -122,6 +165,11 @@ class ModelConfig:
     def backbone_out_dim(self) -> int:
         """Width of the backbone's per-voxel output features (128 officially)."""
         return 2 * self.backbone_channels[1]
+
+    @property
+    def uses_images(self) -> bool:
+        """True when the network has an image branch and needs camera images and pairs."""
+        return self.fusion != "none"
 
 
 def _nuscenes() -> ModelConfig:
@@ -135,7 +183,9 @@ def _semantickitti() -> ModelConfig:
 
 
 def _tiny() -> ModelConfig:
-    # CPU tests and the demo: nuScenes classes and volume, coarse grid, narrow layers.
+    # CPU tests and the demo: nuScenes classes and volume, coarse grid, narrow layers. The image
+    # branch keeps the ResNet-18 encoder (so ImageNet weights load) with a narrow 32-channel SPP /
+    # ladder decoder and the torchvision stem (output stride 4).
     return ModelConfig(
         grid=GridConfig(shape=(60, 45, 8)),
         point_mlp=(16, 32, 64, 64),
@@ -143,10 +193,31 @@ def _tiny() -> ModelConfig:
         backbone_in_dim=8,
         backbone_channels=(8, 16, 32, 32, 64),
         bev_head_channels=(16,),
+        image_channels=32,
+        image_stem_stride=2,
     )
 
 
-_PRESETS = {"nuscenes": _nuscenes, "semantickitti": _semantickitti, "tiny": _tiny}
+ABLATION_ROWS: dict[str, tuple[str, bool, bool]] = {
+    "baseline": ("none", False, False),
+    "sc": ("sc", False, False),
+    "pvp": ("pvp", False, False),
+    "sara-pvp": ("pvp", True, False),
+    "full": ("pvp", True, True),
+}
+"""Paper ablation rows (SPEC §10) as (fusion, sara, use_fog): 72.9 / 76.8 / 77.5 / 79.2 / 79.8 PQ."""
+
+_FAMILIES = {"nuscenes": _nuscenes, "semantickitti": _semantickitti, "tiny": _tiny}
+_BARE_ROW = {"nuscenes": "full", "semantickitti": "full", "tiny": "baseline"}
+
+
+def _row(family: str, row: str) -> ModelConfig:
+    fusion, sara, fog = ABLATION_ROWS[row]
+    return replace(_FAMILIES[family](), fusion=fusion, sara=sara, use_fog=fog)
+
+
+_PRESETS = {**{name: (name, _BARE_ROW[name]) for name in _FAMILIES},
+            **{f"{name}-{row}": (name, row) for name in _FAMILIES for row in ABLATION_ROWS}}
 
 
 def preset_names() -> tuple[str, ...]:
@@ -158,9 +229,12 @@ def model_preset(name: str) -> ModelConfig:
     """A named model configuration.
 
     Args:
-        name: "nuscenes" (480x360x32, rho [0, 100] m, z [-5, 3] m, 17 classes, things 1..10),
-            "semantickitti" (480x360x32, rho [0, 50] m, z [-4, 2] m, 20 classes, things 1..8) or
-            "tiny" (60x45x8, narrow layers, nuScenes classes; for CPU tests and the demo).
+        name: a family, optionally with an ablation row: ``nuscenes`` (480x360x32, rho [0, 100] m,
+            z [-5, 3] m, 17 classes, things 1..10), ``semantickitti`` (rho [0, 50] m, z [-4, 2] m,
+            20 classes, things 1..8) or ``tiny`` (60x45x8, narrow layers, nuScenes classes; CPU
+            tests and the demo), followed by ``-baseline``, ``-sc``, ``-pvp``, ``-sara-pvp`` or
+            ``-full`` (:data:`ABLATION_ROWS`). ``nuscenes`` / ``semantickitti`` alone are the full
+            model; ``tiny`` alone is ``tiny-baseline`` (LiDAR only).
 
     Returns:
         A new frozen ``ModelConfig``.
@@ -170,4 +244,4 @@ def model_preset(name: str) -> ModelConfig:
     """
     if name not in _PRESETS:
         raise ValueError(f"unknown model preset {name!r}; valid presets: {', '.join(_PRESETS)}")
-    return _PRESETS[name]()
+    return _row(*_PRESETS[name])

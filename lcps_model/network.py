@@ -1,26 +1,36 @@
-"""LCPS network assembly; this class is the LiDAR-only baseline ("LCPS (Baseline)", SPEC §5, §10).
+"""LCPS network assembly (SPEC §5, §10): the LiDAR-only baseline and every fusion ablation row.
 
-Stages of ``forward`` (each a method, so fusion variants subclass and replace one):
+``ModelConfig.fusion`` / ``sara`` / ``use_fog`` switch the parts (presets in ``lcps_model.config``).
+Stages of ``forward`` (each a method, so variants can subclass and replace one):
 
 1. ``voxelize``: points -> cylindrical cells and 9 input features.
 2. ``encode``: point MLP (N, 256) and cylinder stream (V, 128).
-3. ``fuse``: the fusion hook, (V, 128) voxel features in and out; the identity here.
-4. ``compress`` + ``backbone``: Linear 128 -> 16 + ReLU, Cylinder3D U-Net -> (V, 128).
-5. ``predict``: semantic logits per voxel (and per point), BEV center / offset (/ FOG).
+3. ``align``: image branch, ACPA pixel features and SARA region features of the pairs
+   (``LCPSFusion.pair_features``); None for the LiDAR-only model.
+4. ``fuse``: (V, 128) voxel features for the backbone: the cylinder stream itself (baseline), PVP
+   on it (fusion "pvp"), or the cylinder stream recomputed from SC-fused point features
+   (fusion "sc").
+5. ``compress`` + ``backbone``: Linear 128 -> 16 + ReLU, Cylinder3D U-Net -> (V, 128).
+6. ``predict``: semantic logits per voxel (and per point), BEV center / offset (/ FOG).
+
+A fused model takes a :class:`CameraPointBatch`; the LiDAR-only one any :class:`PointBatch`.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Optional
 
 from torch import Tensor, nn
 
 from lcps_model.backbone import Cylinder3D
-from lcps_model.batch import PointBatch
+from lcps_model.batch import CameraPointBatch, PointBatch
 from lcps_model.config import ModelConfig
+from lcps_model.fusion.lcps_fusion import LCPSFusion, PairFeatures
 from lcps_model.heads import BevHead, SemanticHead, bev_max_pool
-from lcps_model.point_encoder import CylinderEncoder, EncodedPoints
+from lcps_model.image import load_resnet18_weights
+from lcps_model.point_encoder import CylinderEncoder, EncodedPoints, scatter_max
 from lcps_model.sparse import SparseConvTensor
 from lcps_model.voxelize import CylinderVoxels, cylindrical_voxelize
 
@@ -38,6 +48,12 @@ class NetOutput:
         center: (B, 1, R, P) float32 center heatmap in (0, 1).
         offset: (B, 2, R, P) float32 offset to the instance centre, in cells, channels (rho, phi).
         fog: (B, 1, R, P) float32 foreground logits (before sigmoid), or None without FOG.
+        pair_point: (P',) int64 point row of each pair that reached the image branch (pairs whose
+            camera image is present), or None for the LiDAR-only model.
+        pair_logits: (P', M) float32 SARA pixel-classifier logits of those pairs (input of L_2D,
+            target ``labels[pair_point]``), or None without SARA.
+        dropped_pairs: pairs of the input whose camera image was missing (not used; 0 when the
+            data pipeline is consistent).
     """
 
     voxel_logits: Tensor
@@ -48,15 +64,34 @@ class NetOutput:
     center: Tensor
     offset: Tensor
     fog: Optional[Tensor]
+    pair_point: Optional[Tensor] = None
+    pair_logits: Optional[Tensor] = None
+    dropped_pairs: int = 0
 
 
 class LCPSNet(nn.Module):
-    """LiDAR-only LCPS: cylinder encoder, Cylinder3D backbone, semantic + BEV heads."""
+    """LCPS: cylinder encoder, optional image fusion, Cylinder3D backbone, semantic + BEV heads.
 
-    def __init__(self, cfg: ModelConfig):
+    Args:
+        cfg: sizes and switches (``fusion``, ``sara``, ``use_fog``).
+        image_weights: optional local torchvision ``resnet18`` state-dict file loaded into the
+            image branch's encoder (ImageNet initialisation; nothing is downloaded).
+
+    Raises:
+        ValueError: ``image_weights`` given for a model without image branch, or a bad file.
+        FileNotFoundError: ``image_weights`` does not exist.
+    """
+
+    def __init__(self, cfg: ModelConfig, image_weights: str | os.PathLike | None = None):
         super().__init__()
         self.cfg = cfg
         self.encoder = CylinderEncoder(cfg.point_mlp, cfg.voxel_feature_dim)
+        self.fusion = LCPSFusion(cfg) if cfg.uses_images else None
+        if image_weights is not None:
+            if self.fusion is None:
+                raise ValueError(f"image weights {image_weights} given, but the model (fusion='none') has no image "
+                                 "branch; drop --image-weights or pick a fused preset")
+            load_resnet18_weights(self.fusion.image_branch, image_weights)
         self.compress = nn.Sequential(nn.Linear(cfg.voxel_feature_dim, cfg.backbone_in_dim), nn.ReLU())
         self.backbone = Cylinder3D(cfg.backbone_in_dim, cfg.backbone_channels, cfg.grid.shape)
         out_dim = self.backbone.out_channels
@@ -73,23 +108,45 @@ class LCPSNet(nn.Module):
         """Stage 2: (N, 256) point features and (V, 128) cylinder-stream voxel features."""
         return self.encoder(voxels.point_features, voxels.point_voxel, voxels.num_voxels)
 
+    def align(self, batch: PointBatch, point_labels: Optional[Tensor] = None) -> Optional[PairFeatures]:
+        """Stage 3: image features of the batch's point-camera pairs; None for the LiDAR-only model.
+
+        Raises:
+            ValueError: a fused model got a plain ``PointBatch`` (no images / pairs).
+        """
+        if self.fusion is None:
+            return None
+        if not isinstance(batch, CameraPointBatch):
+            raise ValueError(f"the model has an image branch (fusion={self.cfg.fusion!r}) and needs a CameraPointBatch "
+                             f"with images and pairs; got {type(batch).__name__} (load the shards with images, "
+                             "or use a '-baseline' preset for LiDAR only)")
+        return self.fusion.pair_features(batch, point_labels)
+
     def fuse(self, voxel_features: Tensor, point_features: Tensor, batch: PointBatch,
-             voxels: CylinderVoxels) -> Tensor:
-        """Stage 3, the fusion hook: identity in the LiDAR-only baseline.
+             voxels: CylinderVoxels, pairs: Optional[PairFeatures]) -> Tensor:
+        """Stage 4: voxel features for the backbone (see the module docstring per fusion mode).
 
         Args:
             voxel_features: (V, voxel_feature_dim) float32 cylinder stream (theta_p).
             point_features: (N, point_mlp[-1]) float32 point MLP features.
-            batch: the input (fusion subclasses read their image / pair fields from it).
+            batch: the input.
             voxels: the voxelisation (point -> voxel rows, voxel sites).
+            pairs: stage 3's output (None for the LiDAR-only model: identity).
 
         Returns:
             (V, voxel_feature_dim) float32 voxel features for the backbone.
         """
-        return voxel_features
+        if pairs is None or self.fusion is None:
+            return voxel_features
+        if self.cfg.fusion == "pvp":
+            return self.fusion.propagate(voxel_features, point_features, voxels, pairs)
+        fused_points = self.fusion.concatenate(point_features, pairs)  # (N, point_mlp[-1])
+        # SC: the cylinder stream (per-voxel max, Linear) rerun on the image-decorated point features.
+        return self.encoder.voxel_proj(scatter_max(fused_points, voxels.point_voxel, voxels.num_voxels))
 
-    def predict(self, features: SparseConvTensor, voxels: CylinderVoxels, batch_size: int) -> NetOutput:
-        """Stage 5: heads on the backbone output (V, C) at the voxel sites."""
+    def predict(self, features: SparseConvTensor, voxels: CylinderVoxels, batch_size: int,
+                pairs: Optional[PairFeatures] = None) -> NetOutput:
+        """Stage 6: heads on the backbone output (V, C) at the voxel sites (pairs: passed through)."""
         voxel_logits = self.semantic_head(features)
         bev = bev_max_pool(features.features, voxels.voxel_indices, batch_size, self.cfg.grid.shape)
         return NetOutput(
@@ -101,18 +158,27 @@ class LCPSNet(nn.Module):
             center=self.center_head(bev),
             offset=self.offset_head(bev),
             fog=self.fog_head(bev) if self.fog_head is not None else None,
+            pair_point=None if pairs is None else pairs.slots.pair_point,
+            pair_logits=None if pairs is None else pairs.pair_logits,
+            dropped_pairs=0 if pairs is None else pairs.slots.dropped_pairs,
         )
 
-    def forward(self, batch: PointBatch) -> NetOutput:
+    def forward(self, batch: PointBatch, point_labels: Optional[Tensor] = None) -> NetOutput:
         """Run all stages on a batch.
 
+        Args:
+            batch: a ``PointBatch`` (LiDAR only) or ``CameraPointBatch`` (required when fused).
+            point_labels: optional (N,) int64 point classes, read only by SARA with
+                ``sara_use_gt_class`` in training mode.
+
         Raises:
-            ValueError: when the batch has no points.
+            ValueError: when the batch has no points, or a fused model gets no camera data.
         """
         if batch.num_points == 0:
             raise ValueError("PointBatch has no points; the network needs at least one point per batch")
         voxels = self.voxelize(batch)
         encoded = self.encode(voxels)
-        voxel_features = self.fuse(encoded.voxel_features, encoded.point_features, batch, voxels)
+        pairs = self.align(batch, point_labels)
+        voxel_features = self.fuse(encoded.voxel_features, encoded.point_features, batch, voxels, pairs)
         features = self.backbone(self.compress(voxel_features), voxels.voxel_indices, batch.batch_size)
-        return self.predict(features, voxels, batch.batch_size)
+        return self.predict(features, voxels, batch.batch_size, pairs)

@@ -22,7 +22,7 @@ from lcps_model.data.sample import FrameSample
 from schemas.manifest import Manifest
 from schemas.reader import ShardReader
 
-_POINT_COLUMNS = ["lidar_token", "x", "y", "z", "intensity", "lidarseg", "panoptic", "raw_label"]
+_POINT_COLUMNS = ["x", "y", "z", "intensity", "lidarseg", "panoptic", "raw_label"]
 _PAIR_COLUMNS = ["point_index", "camera", "u", "v"]
 _CAMERA_COLUMNS = ["camera", "width", "height", "image"]
 
@@ -96,10 +96,10 @@ class ShardDataset(Dataset):
         token = self.tokens[index]
         where = f"{self.folder} frame {index} ({token})"
         pts = self._table("points", index, _POINT_COLUMNS)
-        if pts.num_rows != self.num_points[index] or (pts.num_rows and pts.column("lidar_token")[0].as_py() != token):
+        if pts.num_rows != self.num_points[index]:
             raise ValueError(
-                f"{where}: points row group holds {pts.num_rows} rows (expected {self.num_points[index]} of "
-                f"this token); the frames table and points shard disagree, re-run `lcps-prep`."
+                f"{where}: points row group holds {pts.num_rows} rows, the frames table says "
+                f"{self.num_points[index]}; the shard files disagree, re-run `lcps-prep`."
             )
         xyz = np.stack([pts.column(c).to_numpy() for c in ("x", "y", "z")], axis=1).astype(np.float32)
         intensity = pts.column("intensity").to_numpy().astype(np.float32)
@@ -119,7 +119,10 @@ class ShardDataset(Dataset):
         if self.load_alignment:
             pairs = self._table("alignment", index, _PAIR_COLUMNS)
             pair_point = pairs.column("point_index").to_numpy().astype(np.int64)
-            pair_camera = np.asarray(self._slots(pairs.column("camera").to_pylist(), where), dtype=np.int64)
+            # Dictionary-encode the per-pair camera names so only the few distinct names are looked up.
+            cams_enc = pairs.column("camera").combine_chunks().dictionary_encode()
+            slot_of_code = np.asarray(self._slots(cams_enc.dictionary.to_pylist(), where), dtype=np.int64)
+            pair_camera = slot_of_code[cams_enc.indices.to_numpy(zero_copy_only=False)]
             pair_uv = np.stack([pairs.column("u").to_numpy(), pairs.column("v").to_numpy()], axis=1).astype(np.float32)
             if pair_point.size and (pair_point.min() < 0 or pair_point.max() >= len(xyz)):
                 raise ValueError(f"{where}: alignment point_index outside 0..{len(xyz) - 1}; re-run `lcps-prep`.")
@@ -167,7 +170,7 @@ def _decode_images(blobs: list[bytes], slots: list[int], k: int, where: str) -> 
         bgr = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR)
         if bgr is None:
             raise ValueError(f"{where}: camera slot {slot} image bytes are not a decodable JPEG.")
-        decoded.append(bgr[:, :, ::-1].transpose(2, 0, 1))
+        decoded.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).transpose(2, 0, 1))
     shapes = {d.shape for d in decoded}
     if len(shapes) > 1:
         raise ValueError(f"{where}: stored images differ in size {sorted(shapes)}; expected one size per frame.")

@@ -118,7 +118,8 @@ def render_camera(world: World, t: float, global_from_cam: np.ndarray, intrinsic
     base = np.zeros((256, 3), dtype=np.float32)
     for g, bgr in C.COLOUR_BGR.items():
         base[g] = bgr
-    sky_rows = np.asarray(C.SKY_BGR, dtype=np.float64)[None] * (1.05 - 0.25 * np.arange(height) / max(height - 1, 1))[:, None]
+    fade = 1.05 - 0.25 * np.arange(height) / max(height - 1, 1)
+    sky_rows = np.asarray(C.SKY_BGR, dtype=np.float64)[None] * fade[:, None]
     colour = base[general]
     colour *= factor.astype(np.float32)[..., None]
     np.copyto(colour, np.broadcast_to(sky_rows.astype(np.float32)[:, None, :], colour.shape), where=~hit[..., None])

@@ -30,7 +30,8 @@ class Sweep:
     points_global: np.ndarray
 
 
-def beam_directions(azimuth_steps: int, elevations_deg: np.ndarray = LIDAR_ELEVATIONS_DEG) -> tuple[np.ndarray, np.ndarray]:
+def beam_directions(azimuth_steps: int,
+                    elevations_deg: np.ndarray = LIDAR_ELEVATIONS_DEG) -> tuple[np.ndarray, np.ndarray]:
     """Unit ray directions in the LiDAR frame, azimuth-major (each azimuth holds all rings).
 
     Args:

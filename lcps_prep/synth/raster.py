@@ -117,9 +117,10 @@ def first_hits(world: World, centre: np.ndarray, yaw: np.ndarray, global_from_ca
     """
     xs, ys = pixel_slopes(intrinsics, width, height)
     rot, origin = global_from_cam[:3, :3], global_from_cam[:3, 3]
+    dz = ray_grid(rot[2], xs, ys)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_ground = -origin[2] / ray_grid(rot[2], xs, ys)
-    ground_ok = (ray_grid(rot[2], xs, ys) < 0) & (origin[2] > 0) & (t_ground > _EPS)
+        t_ground = -origin[2] / dz
+    ground_ok = (dz < 0) & (origin[2] > 0) & (t_ground > _EPS)
     depth = np.where(ground_ok, t_ground, np.inf)
     prim = np.where(ground_ok, GROUND, MISS).astype(np.int32)
     rects = screen_rects(world, centre, yaw, np.linalg.inv(global_from_cam), intrinsics, width, height)

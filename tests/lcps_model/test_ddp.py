@@ -25,8 +25,6 @@ def _worker(rank: int, world_size: int, port: int, shards: str, run_dir: str, ou
     torch.set_num_threads(1)
     cfg = apply_overrides(train_preset("tiny"), ["max_steps=2", "batch_size=1"])
     result = train(cfg, shards, run_dir, device="cpu", progress=False)
-    from lcps_model.train.checkpoint import load_checkpoint  # noqa: F401  (import check in the child)
-
     # Parameters are synchronised by DDP; BatchNorm running statistics stay per rank (no SyncBN on CPU).
     params = {name: p.detach() for name, p in result.model.named_parameters()}
     torch.save(params, os.path.join(out_dir, f"weights{rank}.pt"))

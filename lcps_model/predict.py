@@ -1,0 +1,196 @@
+"""Run a trained model over every frame of a shard folder: per-frame semantic and panoptic predictions.
+
+Evaluation mode, no augmentation; each frame's result depends only on that frame (SPEC §11.3), so
+batch size and order do not change it. Export (``lcps_model.export``) and pictures
+(``lcps_model.render``) consume the ``FramePrediction`` records this module yields.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.utils.data import DataLoader, Subset
+from tqdm import tqdm
+
+from lcps_model.data import ShardDataset, collate_frames
+from lcps_model.data.collate import Batch
+from lcps_model.evaluate import PostprocessConfig
+from lcps_model.postprocess import panoptic_from_predictions
+
+
+@dataclass(frozen=True)
+class FramePrediction:
+    """The model's answer for one frame (numpy, CPU; N = points of the source scan).
+
+    Attributes:
+        index: position of the frame in the shard folder.
+        token: LiDAR token (nuScenes sample_data token; KITTI 'SS_NNNNNN').
+        semantic: (N,) int64 best non-ignore class of each point (the lidarseg answer).
+        panoptic_class: (N,) int64 class after panoptic grouping: thing points without an instance
+            are the ignore class (void), instance points take their instance's majority class.
+        instance: (N,) int64 instance id, 1..K in the frame, 0 for stuff and void points.
+    """
+
+    index: int
+    token: str
+    semantic: np.ndarray
+    panoptic_class: np.ndarray
+    instance: np.ndarray
+
+    @property
+    def num_points(self) -> int:
+        return int(self.semantic.shape[0])
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A checkpoint rebuilt for inference.
+
+    Attributes:
+        net: the network in eval mode on its device.
+        classes: the class block it was trained with (manifest ``classes``).
+        post: the post-processing settings of its training config.
+        uses_camera: whether the network reads camera images (recorded in submissions).
+        checkpoint: the path it was loaded from.
+    """
+
+    net: nn.Module
+    classes: dict[str, Any]
+    post: PostprocessConfig
+    uses_camera: bool
+    checkpoint: Path
+
+    @property
+    def things(self) -> tuple[int, ...]:
+        return tuple(int(t) for t in self.classes["things"])
+
+    @property
+    def ignore_index(self) -> int:
+        return int(self.classes["ignore_index"])
+
+
+def model_uses_camera(state: dict[str, Any]) -> bool:
+    """Whether a checkpoint's network reads images: its train config loads them, or its model config
+    names an image / fusion component (the LiDAR-only baseline has neither)."""
+    if bool(state.get("train_config", {}).get("load_images", False)):
+        return True
+    model = state.get("model_config", {})
+    for key in ("use_camera", "fusion", "image", "image_encoder"):
+        value = model.get(key)
+        if value not in (None, False, "", "none", "lidar"):
+            return True
+    return False
+
+
+def load_for_inference(checkpoint: str | os.PathLike, device: torch.device) -> LoadedModel:
+    """Rebuild a checkpoint written by ``lcps-train`` (``lcps_model.train.checkpoint`` format).
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: not an LCPS checkpoint.
+    """
+    from lcps_model.train.checkpoint import load_model
+    from lcps_model.train.config import TrainConfig
+
+    net, state = load_model(checkpoint, device)
+    post = TrainConfig.from_dict(state["train_config"]).postprocess if "train_config" in state else PostprocessConfig()
+    return LoadedModel(net=net.eval(), classes=state["classes"], post=post, uses_camera=model_uses_camera(state),
+                       checkpoint=Path(checkpoint))
+
+
+def semantic_from_logits(logits: Tensor, ignore_index: int) -> Tensor:
+    """Best class of every point, never the ignore class (SPEC §9, §11.9: no random fill).
+
+    Args:
+        logits: (N, M) float point logits.
+        ignore_index: the class that is never chosen.
+
+    Returns:
+        (N,) int64 argmax over the classes other than ``ignore_index`` (ties: the lower class id).
+    """
+    masked = logits.clone()
+    masked[:, ignore_index] = float("-inf")
+    return masked.argmax(dim=1)
+
+
+def _forward(net: nn.Module, batch: Batch):
+    # The network stage takes the point batch (lcps_model.network.LCPSNet.forward), as in training.
+    return net(batch.points)
+
+
+@torch.no_grad()
+def predict_batch(model: LoadedModel, batch: Batch) -> list[tuple[Tensor, Tensor, Tensor]]:
+    """Per frame of ``batch`` (on the model's device): (semantic, panoptic_class, instance), (N_b,) int64 CPU."""
+    out = _forward(model.net, batch)
+    sem = semantic_from_logits(out.point_logits, model.ignore_index)
+    post = model.post
+    offsets = batch.offsets.tolist()
+    results = []
+    for b in range(batch.batch_size):
+        rows = slice(offsets[b], offsets[b + 1])
+        fg = None if out.fog is None else torch.sigmoid(out.fog[b, 0]) > post.fog_threshold
+        psem, pinst = panoptic_from_predictions(
+            sem[rows], out.point_grid_index[rows, :2], out.center[b, 0], out.offset[b], model.things,
+            fg_mask_bev=fg, threshold=post.threshold, kernel=post.kernel, top_k=post.top_k,
+            void_class=model.ignore_index,
+        )
+        results.append((sem[rows].cpu(), psem.cpu(), pinst.cpu()))
+    return results
+
+
+def open_dataset(model: LoadedModel, folder: str | os.PathLike) -> ShardDataset:
+    """The shard folder as an evaluation dataset (no augmentation, images only when the model uses them).
+
+    Raises:
+        ValueError: the folder's classes differ from the checkpoint's.
+    """
+    dataset = ShardDataset(folder, load_images=model.uses_camera, augment=None)
+    if dataset.manifest.classes["names"] != model.classes["names"]:
+        raise ValueError(f"{folder}: class names {dataset.manifest.classes['names'][:4]}... differ from those "
+                         f"{model.checkpoint} was trained on ({len(model.classes['names'])} classes); predict on shards "
+                         f"of the dataset the model was trained for.")
+    return dataset
+
+
+def iterate_predictions(model: LoadedModel, dataset: ShardDataset, device: torch.device, batch_size: int = 1,
+                        workers: int = 0, frames: list[int] | None = None,
+                        progress: bool = True) -> Iterator[FramePrediction]:
+    """Yield one ``FramePrediction`` per frame, in shard order.
+
+    Args:
+        model: from ``load_for_inference``.
+        dataset: from ``open_dataset``.
+        device: where the model runs.
+        batch_size, workers: loader settings (results do not depend on them).
+        frames: positions to predict (default: every frame).
+        progress: tqdm bar over frames on stderr.
+
+    Raises:
+        ValueError: a frame's point count differs from the frames table (prediction counts always
+            equal the source scan's).
+    """
+    indices = list(range(len(dataset))) if frames is None else list(frames)
+    loader = DataLoader(Subset(dataset, indices), batch_size=batch_size, shuffle=False, num_workers=workers,
+                        collate_fn=collate_frames)
+    position = iter(indices)
+    with tqdm(total=len(indices), desc="predict", unit="frame", disable=not progress) as bar:
+        for batch in loader:
+            batch = batch.to(device)
+            for token, (sem, psem, pinst) in zip(batch.tokens, predict_batch(model, batch)):
+                index = next(position)
+                expected = dataset.num_points[index]
+                if sem.shape[0] != expected:
+                    raise ValueError(f"{dataset.folder}: frame {token} gave {sem.shape[0]} predictions for "
+                                     f"{expected} points.")
+                yield FramePrediction(index=index, token=token, semantic=sem.numpy(), panoptic_class=psem.numpy(),
+                                      instance=pinst.numpy())
+                bar.update(1)
+
+
+__all__ = ["FramePrediction", "LoadedModel", "iterate_predictions", "load_for_inference", "model_uses_camera",
+           "open_dataset", "predict_batch", "semantic_from_logits"]
