@@ -98,7 +98,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=32)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--image-scale", type=float, default=0.4)
-    parser.add_argument("--fast-decode", action="store_true", help="PrepConfig.fast_decode (half-size JPEG decode)")
+    parser.add_argument("--full-decode", dest="fast_decode", action="store_false", help="PrepConfig.fast_decode=False (full-size JPEG decode)")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="lcps_prep_bench_"))
     try:

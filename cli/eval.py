@@ -4,6 +4,7 @@ Examples::
 
     lcps-eval shards runs/a/best.pt shards/val --out metrics.json
     lcps-eval nuscenes --root /data/nuscenes --version v1.0-trainval --eval-set val --predictions out/
+    lcps-eval semantickitti --root /data/kitti --sequences 08 --predictions kitti_pred/ --out metrics.json
 """
 
 from __future__ import annotations
@@ -104,6 +105,49 @@ def nuscenes(
             gt_sem, gt_inst = mapper.map_nuscenes(frame.panoptic, None, ref.lidar_token)
             sem, inst = read_panoptic_submission(pred_dir / f"{ref.lidar_token}_panoptic.npz", len(frame.points),
                                                  len(classes["names"]))
+            evaluator.update(sem, inst, gt_sem, gt_inst)
+        result = evaluator.compute()
+    except (ValueError, OSError) as exc:
+        _fail(exc)
+    _report(result, out)
+
+
+@app.command()
+def semantickitti(
+    root: Path = typer.Option(..., help="SemanticKITTI root (holds sequences/XX/velodyne and labels)."),
+    sequences: list[str] = typer.Option(["08"], help="sequences to evaluate (repeat or comma-separate); default 08 (val)."),
+    predictions: Path = typer.Option(..., help="prediction root: sequences/XX/predictions/NNNNNN.label (uint32)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here."),
+    min_points: int = typer.Option(50, "--min-points", min=0, help="segments below this size are not FP / FN."),
+    progress: bool = typer.Option(True, help="progress bar on stderr."),
+) -> None:
+    """Evaluate SemanticKITTI prediction files against the dataset labels (learning map, 19 classes + ignore)."""
+    from tqdm import tqdm
+
+    from lcps_model.export.semantickitti import kitti_eval_labels, learning_lut, read_kitti_label_file, split_token
+    from lcps_model.metrics import PanopticEvaluator
+    from lcps_prep.semantickitti import SemanticKittiReader, read_labels, read_scan, sequence_name
+    from schemas.classes import semantickitti_class_info
+
+    try:
+        reader = SemanticKittiReader(root)
+        names = [sequence_name(s) for v in sequences for s in v.split(",") if s.strip()]
+        refs = reader.keyframes(reader.select_scenes(scenes=names))
+        unlabelled = [s for s in names if not reader.has_labels(s)]
+        if unlabelled:
+            raise FileNotFoundError(f"{reader.sequences_dir}: sequences {unlabelled} have no labels/ folder; "
+                                    f"ground truth is needed (test sequences 11-21 have none).")
+        classes = semantickitti_class_info()
+        lut = learning_lut(classes)
+        evaluator = PanopticEvaluator.from_class_info(classes, min_points=min_points)
+        for ref in tqdm(refs, desc="eval", unit="scan", disable=not progress):
+            seq, scan = split_token(ref.lidar_token)
+            folder = reader.sequences_dir / seq
+            num_points = len(read_scan(folder / "velodyne" / f"{scan}.bin"))
+            gt_sem, gt_inst = kitti_eval_labels(read_labels(folder / "labels" / f"{scan}.label", num_points), lut,
+                                                str(folder / "labels" / f"{scan}.label"))
+            pred_path = predictions / "sequences" / seq / "predictions" / f"{scan}.label"
+            sem, inst = kitti_eval_labels(read_kitti_label_file(pred_path, num_points), lut, str(pred_path))
             evaluator.update(sem, inst, gt_sem, gt_inst)
         result = evaluator.compute()
     except (ValueError, OSError) as exc:

@@ -35,7 +35,7 @@ def nuscenes(
     on_error: str = typer.Option("fail", help="fail: stop at a bad frame; skip: record it and go on."),
     frames_per_shard: int = typer.Option(16, min=1, help="keyframes of one scene per shard file."),
     jpeg_quality: int = typer.Option(90, help="quality of the re-encoded images."),
-    fast_decode: bool = typer.Option(False, "--fast-decode", help="scale <= 0.5: decode JPEGs at half size first (faster, other pixels)."),
+    fast_decode: bool = typer.Option(True, "--fast-decode/--full-decode", help="scale <= 0.5: decode JPEGs at half size (DCT scaling) before resizing; --full-decode decodes full size (slower)."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Prep a nuScenes version into shards: ACPA pairs for every keyframe and camera, images re-encoded."""
@@ -128,21 +128,34 @@ def overlay(
 
 @app.command()
 def synth(
-    out: Path = typer.Option(..., help="root folder of the generated nuScenes-format dataset."),
-    preset: str = typer.Option("test", help="test | demo | full."),
+    out: Path = typer.Option(..., help="root folder of the generated dataset."),
+    dataset: str = typer.Option("nuscenes", help="nuscenes (nuScenes layout) | semantickitti (sequences/ layout)."),
+    preset: str = typer.Option("test", help="nuscenes: test | demo | full; semantickitti: test | default."),
     seed: Optional[int] = typer.Option(None, help="RNG seed (default: the preset's)."),
-    scenes: Optional[list[str]] = typer.Option(None, help="scene names to generate (repeat the option)."),
+    scenes: Optional[list[str]] = typer.Option(None, help="scene (nuscenes) or sequence (semantickitti) names (repeat the option)."),
+    keyframes: Optional[int] = typer.Option(None, min=1, help="keyframes per scene / scans per sequence (default: the preset's)."),
+    width: Optional[int] = typer.Option(None, min=16, help="camera image width in pixels (default: the preset's)."),
+    height: Optional[int] = typer.Option(None, min=16, help="camera image height in pixels (default: the preset's)."),
+    overwrite: bool = typer.Option(False, help="replace a previous generated dataset in --out."),
 ) -> None:
-    """Generate a labelled nuScenes-format dataset (scenes named after official mini-split scenes)."""
-    from lcps_prep.synth import SynthConfig, generate_nuscenes
+    """Generate a labelled dataset with exact truth: nuScenes layout (scenes named after official
+    mini-split scenes) or SemanticKITTI layout."""
+    from lcps_prep import synth as synth_lib
 
     try:
-        cfg = SynthConfig.preset(preset)
-        if seed is not None:
-            cfg = dataclasses.replace(cfg, seed=seed)
-        if scenes:
-            cfg = dataclasses.replace(cfg, scenes=tuple(scenes))
-        generate_nuscenes(cfg, out)
+        if dataset == "nuscenes":
+            cfg = synth_lib.SynthConfig.preset(preset)
+            names = {"scenes": scenes, "keyframes_per_scene": keyframes}
+            generate = synth_lib.generate_nuscenes
+        elif dataset == "semantickitti":
+            cfg = synth_lib.KittiSynthConfig.preset(preset)
+            names = {"sequences": scenes, "scans_per_sequence": keyframes}
+            generate = synth_lib.generate_semantickitti
+        else:
+            raise ValueError(f"--dataset {dataset!r} is not supported; use nuscenes or semantickitti.")
+        changes = {**names, "seed": seed, "width": width, "height": height}
+        changes = {k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v not in (None, [], ())}
+        generate(dataclasses.replace(cfg, **changes), out, overwrite=overwrite)
     except (ValueError, OSError) as exc:
         _fail(exc)
     typer.echo(str(out))

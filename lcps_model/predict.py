@@ -18,6 +18,7 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
+from lcps_model.batch import CameraPointBatch, PointBatch
 from lcps_model.data import ShardDataset, collate_frames
 from lcps_model.data.collate import Batch
 from lcps_model.evaluate import PostprocessConfig
@@ -75,17 +76,9 @@ class LoadedModel:
         return int(self.classes["ignore_index"])
 
 
-def model_uses_camera(state: dict[str, Any]) -> bool:
-    """Whether a checkpoint's network reads images: its train config loads them, or its model config
-    names an image / fusion component (the LiDAR-only baseline has neither)."""
-    if bool(state.get("train_config", {}).get("load_images", False)):
-        return True
-    model = state.get("model_config", {})
-    for key in ("use_camera", "fusion", "image", "image_encoder"):
-        value = model.get(key)
-        if value not in (None, False, "", "none", "lidar"):
-            return True
-    return False
+def model_uses_camera(net: nn.Module) -> bool:
+    """Whether the network reads camera images (``ModelConfig.uses_images``: a fusion mode other than "none")."""
+    return bool(getattr(getattr(net, "cfg", None), "uses_images", False))
 
 
 def load_for_inference(checkpoint: str | os.PathLike, device: torch.device) -> LoadedModel:
@@ -99,7 +92,7 @@ def load_for_inference(checkpoint: str | os.PathLike, device: torch.device) -> L
 
     net, state = load_model(checkpoint, device)
     post = TrainConfig.from_dict(state["train_config"]).postprocess if "train_config" in state else PostprocessConfig()
-    return LoadedModel(net=net.eval(), classes=state["classes"], post=post, uses_camera=model_uses_camera(state),
+    return LoadedModel(net=net.eval(), classes=state["classes"], post=post, uses_camera=model_uses_camera(net),
                        checkpoint=Path(checkpoint))
 
 
@@ -118,15 +111,27 @@ def semantic_from_logits(logits: Tensor, ignore_index: int) -> Tensor:
     return masked.argmax(dim=1)
 
 
-def _forward(net: nn.Module, batch: Batch):
-    # The network stage takes the point batch (lcps_model.network.LCPSNet.forward), as in training.
-    return net(batch.points)
+def network_input(model: LoadedModel, batch: Batch) -> PointBatch:
+    """What the network's ``forward`` takes: the point batch, plus images and pairs for a fused model.
+
+    Raises:
+        ValueError: a fused model but the batch was loaded without images.
+    """
+    if not model.uses_camera:
+        return batch.points
+    if batch.images is None:
+        raise ValueError(f"frames {batch.tokens}: the model fuses camera images but the batch has none; "
+                         f"open the shards with images (open_dataset does).")
+    p = batch.points
+    return CameraPointBatch(xyz=p.xyz, intensity=p.intensity, batch_index=p.batch_index, batch_size=p.batch_size,
+                            images=batch.images, camera_valid=batch.camera_valid, camera_size=batch.camera_size,
+                            pair_point=batch.pair_point, pair_camera=batch.pair_camera, pair_uv=batch.pair_uv)
 
 
 @torch.no_grad()
 def predict_batch(model: LoadedModel, batch: Batch) -> list[tuple[Tensor, Tensor, Tensor]]:
     """Per frame of ``batch`` (on the model's device): (semantic, panoptic_class, instance), (N_b,) int64 CPU."""
-    out = _forward(model.net, batch)
+    out = model.net(network_input(model, batch))
     sem = semantic_from_logits(out.point_logits, model.ignore_index)
     post = model.post
     offsets = batch.offsets.tolist()
@@ -193,4 +198,4 @@ def iterate_predictions(model: LoadedModel, dataset: ShardDataset, device: torch
 
 
 __all__ = ["FramePrediction", "LoadedModel", "iterate_predictions", "load_for_inference", "model_uses_camera",
-           "open_dataset", "predict_batch", "semantic_from_logits"]
+           "network_input", "open_dataset", "predict_batch", "semantic_from_logits"]

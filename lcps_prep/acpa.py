@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lcps_prep.geometry import apply_transform, invert_transform, project_pinhole
+from lcps_prep.geometry import invert_transform
 
 
 def compose_cam_from_lidar(
@@ -78,17 +78,53 @@ def align_camera(
     Returns:
         CameraPairs, point indices ascending.
     """
+    return align_cameras(points_lidar, [cam_from_lidar], [intrinsics], [(width, height)], min_depth)[0]
+
+
+def align_cameras(
+    points_lidar: np.ndarray,
+    cam_from_lidar: "list[np.ndarray]",
+    intrinsics: "list[np.ndarray]",
+    sizes: "list[tuple[int, int]]",
+    min_depth: float = 1.0,
+) -> list[CameraPairs]:
+    """align_camera for several cameras at once (one matrix product for all of them).
+
+    Args:
+        points_lidar: (N, 3) LiDAR frame at t1, metres (computed in float64).
+        cam_from_lidar: K (4, 4) float64 transforms, one per camera.
+        intrinsics: K (3, 3) float64 pinhole matrices, original-image pixels.
+        sizes: K (width, height) original image sizes, pixels.
+        min_depth: metres; a pair needs depth > min_depth.
+
+    Returns:
+        K CameraPairs in camera order, point indices ascending within each.
+    """
     p = np.asarray(points_lidar, dtype=np.float64)
-    m = np.asarray(cam_from_lidar, dtype=np.float64)
-    # Depth first, from one row of the transform: most points are behind or beside a camera, so
-    # the full transform and projection run only on the points in front of it.
-    depth_all = p @ m[2, :3] + m[2, 3]
-    idx = np.flatnonzero(depth_all > min_depth)
-    p_cam = apply_transform(m, p[idx])
-    uv, _ = project_pinhole(p_cam, intrinsics)
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= width - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= height - 1)
-    keep = idx[inside]
-    return CameraPairs(point_index=keep.astype(np.int32), uv=uv[inside], depth=p_cam[inside, 2])
+    n = p.shape[0]
+    homogeneous = np.empty((4, n), dtype=np.float64)  # (4, N): rows x, y, z, 1
+    homogeneous[:3] = p.T
+    homogeneous[3] = 1.0
+    # Per camera four rows: camera-frame depth and the three pinhole rows uvw = K @ (M @ p)[:3].
+    # One (4K, 4) @ (4, N) product replaces K separate transforms.
+    rows = []
+    for m, k in zip(cam_from_lidar, intrinsics):
+        m = np.asarray(m, dtype=np.float64)
+        rows.append(m[2:3])
+        rows.append(np.asarray(k, dtype=np.float64) @ m[:3])
+    projected = np.concatenate(rows, axis=0) @ homogeneous  # (4K, N)
+    out = []
+    for c, (width, height) in enumerate(sizes):
+        depth, uvw = projected[4 * c], projected[4 * c + 1: 4 * c + 4]
+        idx = np.flatnonzero(depth > min_depth)
+        w = uvw[2, idx]
+        u = uvw[0, idx] / w
+        v = uvw[1, idx] / w
+        inside = (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
+        keep = idx[inside]
+        uv = np.stack([u[inside], v[inside]], axis=1)
+        out.append(CameraPairs(point_index=keep.astype(np.int32), uv=uv, depth=depth[keep]))
+    return out
 
 
 def stored_pixel_index(uv: np.ndarray, width: int, height: int, stored_width: int, stored_height: int) -> tuple[np.ndarray, np.ndarray]:

@@ -41,8 +41,10 @@ class PrepConfig:
         on_error: "fail" stops at the first unusable frame; "skip" records it and goes on.
         frames_per_shard: at most this many consecutive keyframes of one scene per shard.
         jpeg_quality: quality of the re-encoded images, 1..100.
-        fast_decode: with image_scale <= 0.5, decode JPEGs at half size (DCT scaling) before the
-            INTER_AREA resize: about 2x faster image stage, slightly different pixels.
+        fast_decode: with image_scale <= 0.5, decode JPEGs at half size (the codec's DCT-domain
+            2x downscale, itself an area filter) before the INTER_AREA resize: about 2x faster image
+            stage than a full-size decode, whose pixels differ by JPEG rounding only. On by default
+            because the image codec dominates prep time; False gives the full-size decode.
     """
 
     dataset: str = "nuscenes"
@@ -56,7 +58,7 @@ class PrepConfig:
     on_error: str = "fail"
     frames_per_shard: int = 16
     jpeg_quality: int = 90
-    fast_decode: bool = False
+    fast_decode: bool = True
 
     def __post_init__(self) -> None:
         if self.dataset not in DATASETS:

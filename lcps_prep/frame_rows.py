@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
-from lcps_prep.acpa import CameraPairs, align_camera, compose_cam_from_lidar, stored_pixel_index
+from lcps_prep.acpa import CameraPairs, align_cameras, compose_cam_from_lidar, stored_pixel_index
 from lcps_prep.config import PrepConfig
 from lcps_prep.errors import PrepError
 from lcps_prep.images import rescale_image_file
@@ -102,18 +102,19 @@ def align_frame(frame: LidarFrame, config: PrepConfig) -> list[CameraAlignment]:
     Returns:
         One CameraAlignment per camera, in the frame's camera order.
     """
-    xyz = frame.points[:, :3]
-    out = []
+    transforms = []
     for cam in frame.cameras:
         if cam.cam_from_lidar_override is not None:
-            cam_from_lidar = np.asarray(cam.cam_from_lidar_override, dtype=np.float64)
+            transforms.append(np.asarray(cam.cam_from_lidar_override, dtype=np.float64))
         else:
-            cam_from_lidar = compose_cam_from_lidar(
+            transforms.append(compose_cam_from_lidar(
                 frame.ego_from_lidar, frame.global_from_ego, cam.global_from_ego, cam.ego_from_cam, config.compensation
-            )
-        pairs = align_camera(xyz, cam_from_lidar, cam.intrinsics, cam.width, cam.height, config.min_depth)
-        out.append(CameraAlignment(camera=cam, cam_from_lidar=cam_from_lidar, pairs=pairs))
-    return out
+            ))
+    pairs = align_cameras(
+        frame.points[:, :3], transforms, [cam.intrinsics for cam in frame.cameras],
+        [(cam.width, cam.height) for cam in frame.cameras], config.min_depth,
+    )
+    return [CameraAlignment(camera=c, cam_from_lidar=m, pairs=p) for c, m, p in zip(frame.cameras, transforms, pairs)]
 
 
 def encode_images(frame: LidarFrame, config: PrepConfig) -> list[StoredImage]:

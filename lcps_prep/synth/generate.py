@@ -65,7 +65,7 @@ def _prepare(out_root: Path, version: str, overwrite: bool) -> None:
             f"refusing to write into it. Choose a new or empty folder.")
     if not overwrite:
         raise FileExistsError(
-            f"Output folder {out_root} holds a previous generated dataset; pass overwrite=True to replace it.")
+            f"Output folder {out_root} holds a previous generated dataset; pass overwrite=True (`lcps-prep synth --overwrite`) to replace it.")
     previous = json.loads(marker.read_text()).get("config", {}).get("version", version)
     for name in _OWNED + (previous, version):
         target = out_root / name

@@ -73,7 +73,7 @@ def _prepare(out_root: Path, overwrite: bool) -> None:
                               f"(no {MARKER}); refusing to write into it. Choose a new or empty folder.")
     if not overwrite:
         raise FileExistsError(f"Output folder {out_root} holds a previous generated dataset; "
-                              f"pass overwrite=True to replace it.")
+                              f"pass overwrite=True (`lcps-prep synth --overwrite`) to replace it.")
     for name in ("sequences", TRUTH_DIR, MARKER):
         target = out_root / name
         if target.is_dir():

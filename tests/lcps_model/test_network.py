@@ -31,16 +31,21 @@ TINY_FOG = dataclasses.replace(model_preset("tiny"), use_fog=True)
 
 
 def test_presets():
-    assert set(preset_names()) == {"nuscenes", "semantickitti", "tiny"}
-    nus = model_preset("nuscenes")
+    rows = ("baseline", "sc", "pvp", "sara-pvp", "full")
+    families = ("nuscenes", "semantickitti", "tiny")
+    assert set(preset_names()) == {*families, *(f"{f}-{r}" for f in families for r in rows)}
+    nus = model_preset("nuscenes-baseline")
     assert nus.grid.shape == (480, 360, 32) and nus.grid.rho_range == (0.0, 100.0)
     assert nus.grid.z_range == (-5.0, 3.0) and nus.num_classes == 17
-    assert nus.thing_classes == tuple(range(1, 11)) and not nus.use_fog
+    assert nus.thing_classes == tuple(range(1, 11)) and not nus.use_fog and nus.fusion == "none"
+    full = model_preset("nuscenes")
+    assert (full.fusion, full.sara, full.use_fog) == ("pvp", True, True) and full.grid == nus.grid
     kitti = model_preset("semantickitti")
     assert kitti.grid.rho_range == (0.0, 50.0) and kitti.grid.z_range == (-4.0, 2.0)
     assert kitti.num_classes == 20 and kitti.thing_classes == tuple(range(1, 9))
     assert model_preset("tiny").grid.shape == (60, 45, 8)
-    with pytest.raises(ValueError, match="valid presets: nuscenes, semantickitti, tiny"):
+    assert model_preset("tiny").fusion == "none"  # the bare CPU smoke preset stays LiDAR only
+    with pytest.raises(ValueError, match="valid presets: nuscenes, semantickitti, tiny, nuscenes-baseline"):
         model_preset("kitti")
 
 
@@ -103,7 +108,8 @@ def test_eval_frame_does_not_depend_on_batch_mates():
 
 def test_fuse_hook_is_used():
     class ZeroFusion(LCPSNet):
-        def fuse(self, voxel_features, point_features, batch, voxels):
+        def fuse(self, voxel_features, point_features, batch, voxels, pairs):
+            assert pairs is None  # LiDAR only: no image pairs
             assert voxel_features.shape == (voxels.num_voxels, self.cfg.voxel_feature_dim)
             assert point_features.shape == (batch.num_points, self.cfg.point_feature_dim)
             return torch.zeros_like(voxel_features)
@@ -118,10 +124,12 @@ def test_fuse_hook_is_used():
 
 def test_nuscenes_parameter_count():
     with torch.device("meta"):
-        net = LCPSNet(model_preset("nuscenes"))
-    count = sum(p.numel() for p in net.parameters())
-    print(f"LCPSNet nuScenes LiDAR-only: {count / 1e6:.2f} M parameters (paper: 65.9 M)")
-    assert 50e6 < count < 70e6
+        base = sum(p.numel() for p in LCPSNet(model_preset("nuscenes-baseline")).parameters())
+        full = sum(p.numel() for p in LCPSNet(model_preset("nuscenes")).parameters())
+    print(f"LCPSNet nuScenes LiDAR-only {base / 1e6:.2f} M (paper 65.9 M), full {full / 1e6:.2f} M (paper 77.7 M)")
+    assert 50e6 < base < 70e6
+    # The fusion parts (image branch 11.79 M + SARA + fused Linear + PVP) add what the paper adds: 11.8 M.
+    assert 11.5e6 < full - base < 12.5e6
 
 
 @pytest.mark.parametrize("kwargs, match", [

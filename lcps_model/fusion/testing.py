@@ -1,4 +1,4 @@
-"""Synthetic CameraPointBatch frames for the fused-network tests (points, images, pairs)."""
+"""Synthetic CameraPointBatch frames for tests and smoke runs of the fused network (not a dataset)."""
 
 from __future__ import annotations
 

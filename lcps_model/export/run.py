@@ -1,0 +1,125 @@
+"""Checkpoint + shard folder -> benchmark files (and optional pictures): what `lcps-predict` runs."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from lcps_model.export.nuscenes import NuScenesSubmission
+from lcps_model.export.semantickitti import KittiSubmission
+from lcps_model.predict import iterate_predictions, load_for_inference, open_dataset
+from lcps_model.render import BevView, render_frame
+from schemas.reader import ShardReader
+
+FORMATS = ("nuscenes", "semantickitti")
+
+
+@dataclass
+class ExportSummary:
+    """What an export wrote.
+
+    Attributes:
+        out: the output root.
+        format: "nuscenes" or "semantickitti".
+        eval_set: nuScenes eval set (None for SemanticKITTI).
+        frames: frames predicted and written.
+        points: points over those frames (= points of the source scans).
+        seconds: wall time of the prediction loop (model load excluded).
+        uses_camera: the model reads images.
+        pictures: PNG files written by ``render``.
+    """
+
+    out: Path
+    format: str
+    eval_set: str | None
+    frames: int = 0
+    points: int = 0
+    seconds: float = 0.0
+    uses_camera: bool = False
+    pictures: list[Path] = field(default_factory=list)
+
+    def format_text(self) -> str:
+        """Human-readable summary (several lines)."""
+        rate = self.frames / self.seconds if self.seconds > 0 else float("nan")
+        where = (f"{self.out}/lidarseg/{self.eval_set}, {self.out}/panoptic/{self.eval_set}, "
+                 f"{self.out}/{self.eval_set}/submission.json") if self.format == "nuscenes" else \
+            f"{self.out}/sequences/XX/predictions"
+        lines = [f"predicted {self.frames} frames, {self.points} points in {self.seconds:.1f} s ({rate:.2f} frames/s)",
+                 f"{self.format} files: {where}", f"model uses camera: {self.uses_camera}"]
+        if self.pictures:
+            lines.append(f"pictures: {len(self.pictures)} PNG in {self.pictures[0].parent}")
+        return "\n".join(lines)
+
+
+def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike, out: str | os.PathLike,
+                       fmt: str | None = None, eval_set: str | None = None, batch_size: int = 1,
+                       device: torch.device | str = "cpu", render: int = 0, workers: int = 0,
+                       view: BevView = BevView(), progress: bool = True) -> ExportSummary:
+    """Predict every frame of ``shards`` with ``checkpoint`` and write the benchmark files.
+
+    Args:
+        checkpoint: ``last.pt`` / ``best.pt`` of ``lcps-train``.
+        shards: shard folder (labelled or not).
+        out: output root (created; existing files of the same frames are replaced).
+        fmt: "nuscenes" or "semantickitti"; default the manifest's dataset.
+        eval_set: nuScenes eval set folder name; default the manifest's split.
+        batch_size, workers: loader settings (the files do not depend on them).
+        device: where the model runs.
+        render: write pictures of the first ``render`` frames into ``out/render``.
+        view: top-view window of the pictures.
+        progress: tqdm bar.
+
+    Raises:
+        ValueError: unknown or mismatching format, no eval set, classes that differ from the
+            checkpoint's, a frame whose prediction cannot be written.
+        FileNotFoundError / OSError: missing checkpoint or shards, unwritable output.
+    """
+    device = torch.device(device)
+    model = load_for_inference(checkpoint, device)
+    dataset = open_dataset(model, shards)
+    manifest = dataset.manifest
+    fmt = fmt or manifest.dataset
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown format {fmt!r}; choose one of {FORMATS}.")
+    source = manifest.classes.get("label_source")
+    if fmt != source:
+        raise ValueError(f"{shards}: shards hold {source} classes, so they cannot be written as {fmt} files; "
+                         f"pass --format {source}.")
+    classes = manifest.classes
+    out = Path(out)
+    if fmt == "nuscenes":
+        eval_set = eval_set or manifest.split
+        if not eval_set:
+            raise ValueError(f"{shards}: the shards were prepped from an explicit scene list (no split in the manifest); "
+                             f"pass --eval-set NAME (e.g. val, test, mini_val).")
+        writer = NuScenesSubmission(out, eval_set, model.things, len(classes["names"]), model.uses_camera,
+                                    model.ignore_index)
+    else:
+        eval_set = None
+        writer = KittiSubmission(out, classes)
+    summary = ExportSummary(out=out, format=fmt, eval_set=eval_set, uses_camera=model.uses_camera)
+    reader = ShardReader(shards) if render > 0 else None
+    tic = time.perf_counter()
+    for pred in iterate_predictions(model, dataset, device, batch_size=batch_size, workers=workers, progress=progress):
+        if fmt == "nuscenes":
+            writer.write(pred.token, pred.semantic, pred.panoptic_class, pred.instance)
+        else:
+            writer.write(pred.token, pred.panoptic_class, pred.instance)
+        summary.frames += 1
+        summary.points += pred.num_points
+        if reader is not None and summary.frames <= render:
+            summary.pictures.extend(render_frame(reader.frame(pred.index), pred.panoptic_class, pred.instance,
+                                                 pred.semantic, classes, out / "render", view))
+    if fmt == "nuscenes":
+        writer.finish()
+    summary.seconds = time.perf_counter() - tic
+    if reader is not None:
+        reader.close()
+    return summary
+
+
+__all__ = ["ExportSummary", "FORMATS", "export_predictions"]

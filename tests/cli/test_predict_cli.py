@@ -1,0 +1,104 @@
+"""`lcps-predict` on generated nuScenes data: synth -> prep -> checkpoint -> predict -> `lcps-eval nuscenes`."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from cli.eval import app as eval_app
+from cli.predict import app as predict_app
+from lcps_model.config import model_preset
+from lcps_model.data import ShardDataset
+from lcps_model.evaluate import evaluate_dataset
+from lcps_model.network import LCPSNet
+from lcps_model.predict import load_for_inference
+from lcps_model.train import train_preset
+from lcps_model.train.checkpoint import save_checkpoint
+
+runner = CliRunner()
+
+
+def _tiny_checkpoint(path, classes):
+    """An untrained tiny LiDAR-only model in the lcps-train checkpoint format."""
+    cfg = dataclasses.replace(model_preset("tiny"), num_classes=len(classes["names"]),
+                              thing_classes=tuple(classes["things"]))
+    with torch.random.fork_rng():
+        torch.manual_seed(1)
+        net = LCPSNet(cfg)
+    return save_checkpoint(path, {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
+                                  "train_config": train_preset("tiny").to_dict(), "classes": classes})
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    from lcps_prep.config import PrepConfig
+    from lcps_prep.prep import run_prep
+    from lcps_prep.synth import SynthConfig, generate_nuscenes
+
+    base = tmp_path_factory.mktemp("nus")
+    cfg = dataclasses.replace(SynthConfig.preset("test"), scenes=("scene-0103",), keyframes_per_scene=2,
+                              lidar_sweeps=False, azimuth_steps=120, width=48, height=27,
+                              write_truth_images=False, n_far=1, n_moving=2)
+    summary = generate_nuscenes(cfg, base / "root")
+    prep = run_prep(PrepConfig(root=str(base / "root"), version="v1.0-mini", split="mini_val", image_scale=0.5),
+                    base / "shards", progress=False)
+    ckpt = _tiny_checkpoint(base / "m.pt", prep.manifest.classes)
+    return base, summary, ckpt
+
+
+def _predict(ckpt, shards, out, *extra):
+    return runner.invoke(predict_app, [str(ckpt), str(shards), "--out", str(out), "--device", "cpu", "--no-progress",
+                                       *extra])
+
+
+def test_predict_then_eval_nuscenes(dataset, tmp_path):
+    base, summary, ckpt = dataset
+    out = tmp_path / "sub"
+    result = _predict(ckpt, base / "shards", out, "--batch-size", "2", "--render", "1")
+    assert result.exit_code == 0, result.output
+    assert "predicted 2 frames" in result.output
+    meta = json.loads((out / "mini_val" / "submission.json").read_text())["meta"]
+    assert meta["task"] == "segmentation" and meta["use_camera"] is False and meta["use_lidar"] is True
+    for token in summary.lidar_tokens:
+        n = np.fromfile(base / "root" / "samples" / "LIDAR_TOP" / _lidar_file(base, token), dtype=np.float32).size // 5
+        seg = np.fromfile(out / "lidarseg" / "mini_val" / f"{token}_lidarseg.bin", dtype=np.uint8)
+        assert seg.shape == (n,) and seg.min() >= 1 and seg.max() <= 16
+        with np.load(out / "panoptic" / "mini_val" / f"{token}_panoptic.npz") as npz:
+            pan = npz["data"]
+        assert pan.dtype == np.uint16 and pan.shape == (n,)
+        inst = pan % 1000
+        assert (inst[pan // 1000 > 10] == 0).all()
+    assert sorted(p.name for p in (out / "render").iterdir()) == sorted(
+        [f"{summary.lidar_tokens[0]}_bev.png", f"{summary.lidar_tokens[0]}_cameras.png"])
+
+    metrics = tmp_path / "metrics.json"
+    ev = runner.invoke(eval_app, ["nuscenes", "--root", str(base / "root"), "--version", "v1.0-mini", "--eval-set",
+                                  "mini_val", "--predictions", str(out), "--out", str(metrics), "--no-progress"])
+    assert ev.exit_code == 0, ev.output
+    from_files = json.loads(metrics.read_text())
+    # the same model evaluated on the shards directly gives the same numbers
+    model = load_for_inference(ckpt, torch.device("cpu"))
+    direct = evaluate_dataset(model.net, ShardDataset(base / "shards"), torch.device("cpu"), model.post,
+                              progress=False).to_json_dict()
+    assert from_files == direct
+
+
+def _lidar_file(base, token):
+    records = json.loads((base / "root" / "v1.0-mini" / "sample_data.json").read_text())
+    return Path(next(r["filename"] for r in records if r["token"] == token)).name
+
+
+def test_predict_errors_are_named(dataset, tmp_path):
+    base, _, ckpt = dataset
+    bad = _predict(ckpt, base / "shards", tmp_path / "o", "--format", "semantickitti")
+    assert bad.exit_code == 1 and "pass --format nuscenes" in bad.output
+    missing = _predict(tmp_path / "none.pt", base / "shards", tmp_path / "o")
+    assert missing.exit_code == 1 and "no checkpoint file" in missing.output
+    no_shards = _predict(ckpt, tmp_path / "nowhere", tmp_path / "o")
+    assert no_shards.exit_code == 1 and "no shard manifest" in no_shards.output
