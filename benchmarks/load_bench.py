@@ -8,6 +8,12 @@ and decodes six stored 640x360 JPEGs. Both run over the same frames of a dataset
 ``lcps_prep.synth`` (preset "full": 1600x900 cameras), prepped into shards first.
 
     .venv/bin/python benchmarks/load_bench.py [--frames 16] [--work /tmp/lcps_load_bench] [--repeat 2]
+    .venv/bin/python benchmarks/load_bench.py --source real      # real nuScenes JPEGs (../shared/realdata)
+
+The generated camera images are flat-shaded and compress far better than real photographs, so they
+decode several times faster than real nuScenes JPEGs and flatter the online path; ``--source real``
+serves the real scene-0061 keyframe (LCPS_REALDATA, default ../shared/realdata) ``--frames`` times
+to both paths instead.
 
 Prints samples/s per configuration and the speed-up of shards over the online path (target >= 10x).
 """
@@ -22,6 +28,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import torch
 from torch.utils.data import DataLoader, Dataset
 
 from lcps_model.data import ShardDataset, collate_frames
@@ -48,6 +55,36 @@ def make_data(work: Path, frames: int) -> tuple[Path, Path, list[str], str]:
     return root, shards, tokens, cfg.version
 
 
+def make_real_data(work: Path) -> tuple[Path, Path, list[str], str]:
+    """The real keyframe (34,688 points, six real 1600x900 JPEGs), prepped into shards once."""
+    import os
+
+    from lcps_prep.config import PrepConfig
+    from lcps_prep.prep import run_prep
+
+    realdata = Path(os.environ.get("LCPS_REALDATA", Path(__file__).resolve().parents[2] / "shared" / "realdata"))
+    root = realdata / "nuscenes"
+    if not (root / "v1.0-mini").is_dir():
+        raise SystemExit(f"{root}: no real nuScenes sample; set LCPS_REALDATA to the folder holding nuscenes/.")
+    shards = work / "real_shards"
+    if not (shards / "manifest.json").is_file():
+        run_prep(PrepConfig(dataset="nuscenes", root=str(root), version="v1.0-mini"), shards, progress=False)
+    return root, shards, ShardDataset(shards).tokens, "v1.0-mini"
+
+
+class Repeated(Dataset):
+    """``base`` served ``length`` times round-robin (the same frames again, as a longer epoch)."""
+
+    def __init__(self, base: Dataset, length: int) -> None:
+        self.base, self.length = base, length
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, i: int):
+        return self.base[i % len(self.base)]
+
+
 class OnlineDataset(Dataset):
     """Emulation of the official per-sample loading (devkit projection + full-size JPEG decode/resize)."""
 
@@ -69,22 +106,25 @@ class OnlineDataset(Dataset):
         frame = self._reader.load_frame(self.tokens[i])
         pairs, images = [], []
         for cam in frame.cameras:
-            # map_pointcloud_to_image also reloads the point cloud file per camera; only the copy is
-            # emulated here, which favours the online path.
-            p = np.ascontiguousarray(frame.points[:, :3].T, dtype=np.float32)  # (3, N)
+            # As the official Nuscenes_pt.__getitem__: per camera, the whole cloud goes through the
+            # devkit's step-by-step chain (rotate, translate, ... in float64 on a (3, N) array),
+            # then depth / image-bounds masks; the image is decoded at full size, resized with
+            # an antialiasing filter (torchvision Resize on PIL) and converted to float32.
+            p = np.ascontiguousarray(frame.points[:, :3].T, dtype=np.float64)  # (3, N)
             for transform in (frame.ego_from_lidar, frame.global_from_ego):
-                p = transform[:3, :3].astype(np.float32) @ p + transform[:3, 3:4].astype(np.float32)
+                p = transform[:3, :3] @ p + transform[:3, 3:4]
             for transform in (cam.global_from_ego, cam.ego_from_cam):
-                p = p - transform[:3, 3:4].astype(np.float32)
-                p = transform[:3, :3].T.astype(np.float32) @ p
+                p = p - transform[:3, 3:4]
+                p = transform[:3, :3].T @ p
             depth = p[2]
-            uvw = cam.intrinsics.astype(np.float32) @ p
+            uvw = cam.intrinsics @ p
             uv = uvw[:2] / uvw[2:3]
             mask = (depth > 1.0) & (uv[0] > 1) & (uv[0] < cam.width - 1) & (uv[1] > 1) & (uv[1] < cam.height - 1)
             pairs.append(np.flatnonzero(mask))
             img = cv2.imread(str(cam.image_path), cv2.IMREAD_COLOR)
-            img = cv2.resize(img, (round(cam.width * self.scale), round(cam.height * self.scale)))
-            images.append(img[:, :, ::-1].transpose(2, 0, 1))
+            img = cv2.resize(img, (round(cam.width * self.scale), round(cam.height * self.scale)),
+                             interpolation=cv2.INTER_AREA)
+            images.append(img[:, :, ::-1].astype(np.float32))
         return {"points": frame.points, "panoptic": frame.panoptic, "pairs": pairs, "images": np.stack(images)}
 
 
@@ -106,16 +146,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=16, help="keyframes generated (one scene).")
     parser.add_argument("--repeat", type=int, default=2, help="timed passes over the frames.")
     parser.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--source", choices=("synth", "real"), default="synth",
+                        help="synth: generated full-size scene; real: the real keyframe served --frames times.")
     args = parser.parse_args(argv)
+    # Small tensor ops in the main process stall on a busy machine with several intra-op threads;
+    # DataLoader workers run with one thread, so both paths are timed with one.
+    torch.set_num_threads(1)
 
-    root, shards, tokens, version = make_data(args.work, args.frames)
+    if args.source == "real":
+        root, shards, tokens, version = make_real_data(args.work)
+        tokens = [tokens[i % len(tokens)] for i in range(args.frames)]
+    else:
+        root, shards, tokens, version = make_data(args.work, args.frames)
+    n = len(tokens)
+    print(f"source {args.source}: {n} samples per pass, {args.repeat} timed passes")
     online = throughput(OnlineDataset(root, version, tokens), 0, lambda b: b, args.repeat)
     print(f"online (devkit projection + 6 full-size JPEG decode/resize), 0 workers: {online:7.2f} samples/s")
     for w in args.workers:
-        rate = throughput(ShardDataset(shards, load_images=True), w, collate_frames, args.repeat)
+        rate = throughput(Repeated(ShardDataset(shards, load_images=True), n), w, collate_frames, args.repeat)
         print(f"shards (row-group read + 6 stored JPEG decode + collate), {w} workers: {rate:7.2f} samples/s  "
               f"({rate / online:5.1f}x online)")
-    rate = throughput(ShardDataset(shards, load_images=False), 0, collate_frames, args.repeat)
+    rate = throughput(Repeated(ShardDataset(shards, load_images=False), n), 0, collate_frames, args.repeat)
     print(f"shards without images (what the LiDAR-only baseline reads), 0 workers: {rate:7.2f} samples/s  "
           f"({rate / online:5.1f}x online)")
     return 0
