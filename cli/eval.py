@@ -54,7 +54,7 @@ def shards(
     try:
         dev = resolve_device(device)
         net, state = load_model(checkpoint, dev)
-        dataset = ShardDataset(folder, load_images=False)
+        dataset = ShardDataset(folder, load_images=net.cfg.uses_images)
         if dataset.manifest.classes["names"] != state["classes"]["names"]:
             raise ValueError(f"{folder}: class names differ from those {checkpoint} was trained on "
                              f"({len(state['classes']['names'])} classes).")

@@ -33,6 +33,8 @@ def predict(
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     workers: int = typer.Option(0, min=0, help="DataLoader workers."),
     render: int = typer.Option(0, "--render", min=0, help="also write BEV and camera PNGs of the first N frames into OUT/render."),
+    meta_task: bool = typer.Option(True, "--meta-task/--no-meta-task",
+                                   help="nuScenes submission.json carries meta.task (panoptic); --no-meta-task for a lidarseg upload."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Predict every frame (eval mode, no augmentation), post-process, write one file per frame."""
@@ -41,7 +43,8 @@ def predict(
 
     try:
         summary = export_predictions(checkpoint, shards, out, fmt=fmt, eval_set=eval_set, batch_size=batch_size,
-                                     device=resolve_device(device), render=render, workers=workers, progress=progress)
+                                     device=resolve_device(device), render=render, workers=workers,
+                                     meta_task="segmentation" if meta_task else None, progress=progress)
     except (ValueError, OSError) as exc:
         _fail(exc)
     typer.echo(summary.format_text(), err=True)

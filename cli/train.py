@@ -1,8 +1,11 @@
-"""`lcps-train`: train the LiDAR-only LCPS baseline on shard folders (torchrun for multi-GPU / multi-node).
+"""`lcps-train`: train LCPS (full model or any ablation row) on shard folders (torchrun for multi-GPU / multi-node).
 
 Examples::
 
-    lcps-train shards/train/                                   # preset from the manifest, new runs/<time>
+    lcps-train shards/train/                                   # preset from the manifest (full LCPS), new runs/<time>
+    lcps-train shards/train --preset nuscenes-baseline         # LiDAR-only baseline
+    lcps-train shards/train --fusion sc --no-sara --no-fog     # ACPA + SC ablation row
+    lcps-train shards/train --image-weights resnet18-f37072fd.pth   # ImageNet-initialised image branch
     lcps-train shards/train --val shards/val --out runs/a --preset tiny --max-steps 200 --set augment.flip_x_prob=0
     lcps-train shards/train --out runs/a --resume               # continue exactly where last.pt left off
     torchrun --nproc_per_node 4 -m cli.train shards/train --val shards/val --out runs/ddp --set sync_bn=true
@@ -19,7 +22,7 @@ from typing import Optional
 
 import typer
 
-app = typer.Typer(add_completion=False, help="Train the LCPS LiDAR-only baseline on shard folders.")
+app = typer.Typer(add_completion=False, help="Train LCPS (LiDAR-camera panoptic segmentation) on shard folders.")
 
 _DATASET_PRESET = {"nuscenes": "nuscenes", "semantickitti": "semantickitti"}
 
@@ -44,7 +47,13 @@ def train(
     shards: Path = typer.Argument(..., help="labelled training shard folder (written by lcps-prep)."),
     val: Optional[Path] = typer.Option(None, "--val", help="labelled shard folder for periodic validation."),
     out: Optional[Path] = typer.Option(None, "--out", help="run folder; default runs/<timestamp> (required with --resume)."),
-    preset: Optional[str] = typer.Option(None, help="tiny | nuscenes | semantickitti; default from the manifest's dataset."),
+    preset: Optional[str] = typer.Option(None, help="tiny | nuscenes | semantickitti, optionally -baseline | -sc | -pvp | "
+                                         "-sara-pvp | -full; default from the manifest's dataset (full model)."),
+    fusion: Optional[str] = typer.Option(None, "--fusion", help="override the preset's fusion: none | sc | pvp."),
+    sara: Optional[bool] = typer.Option(None, "--sara/--no-sara", help="override the preset's SARA switch."),
+    fog: Optional[bool] = typer.Option(None, "--fog/--no-fog", help="override the preset's FOG head switch."),
+    image_weights: Optional[Path] = typer.Option(None, "--image-weights", help="local torchvision resnet18 state dict "
+                                                 "for the image branch (ImageNet init; never downloaded)."),
     epochs: Optional[int] = typer.Option(None, min=1, help="epochs (paper: 120)."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1, help="total optimiser steps (instead of --epochs)."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1, help="frames per step per process."),
@@ -58,6 +67,7 @@ def train(
     progress: bool = typer.Option(True, help="tqdm progress bars (rank 0)."),
 ) -> None:
     """Train; writes config.json, metrics.jsonl, last.pt and best.pt (by validation PQ) into the run folder."""
+    from lcps_model.config import model_preset
     from lcps_model.train import NonFiniteLossError, TrainConfig, apply_overrides, train as run_training, train_preset
     from schemas.manifest import read_manifest
 
@@ -69,7 +79,9 @@ def train(
                 raise ValueError("--resume needs --out RUN_DIR (the run folder to continue).")
             changed = [name for name, v in (("--preset", preset), ("--epochs", epochs), ("--max-steps", max_steps),
                                             ("--batch-size", batch_size), ("--lr", lr), ("--seed", seed),
-                                            ("--set", set_)) if v]
+                                            ("--set", set_), ("--fusion", fusion), ("--sara/--no-sara", sara),
+                                            ("--fog/--no-fog", fog), ("--image-weights", image_weights))
+                       if v is not None and v != []]
             if changed:
                 raise ValueError(f"{changed} cannot be combined with --resume: the run continues with its own "
                                  f"{out / 'config.json'}.")
@@ -85,8 +97,12 @@ def train(
             name = preset or _DATASET_PRESET.get(read_manifest(shards).dataset)
             if name is None:
                 raise ValueError(f"{shards}: unknown dataset in the manifest; pass --preset.")
-            cfg = train_preset(name)
-            flags = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr": lr, "seed": seed}
+            # Training schedule per dataset family; the model preset may name an ablation row.
+            cfg = dataclasses.replace(train_preset(name.split("-", 1)[0]), model=name)
+            model_preset(name)  # an unknown name fails here, before any data is read
+            flags = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr": lr, "seed": seed,
+                     "fusion": fusion, "sara": sara, "use_fog": fog,
+                     "image_weights": None if image_weights is None else str(image_weights)}
             cfg = dataclasses.replace(cfg, **{k: v for k, v in flags.items() if v is not None})
             if max_steps is None and epochs is not None:
                 cfg = dataclasses.replace(cfg, max_steps=None)

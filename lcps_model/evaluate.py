@@ -13,7 +13,7 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset, Subset
 from tqdm import tqdm
 
-from lcps_model.data.collate import Batch, collate_frames
+from lcps_model.data.collate import Batch, collate_frames, network_input
 from lcps_model.metrics import PanopticEvaluator, PanopticResult
 from lcps_model.postprocess import panoptic_from_predictions
 
@@ -42,7 +42,7 @@ def predict_batch(net: nn.Module, batch: Batch, thing_classes: tuple[int, ...], 
 
     Args:
         net: LCPSNet in eval mode, on the batch's device.
-        batch: the frames, on the net's device.
+        batch: the frames, on the net's device (with images when the net has an image branch).
         thing_classes: thing class ids.
         ignore_index: never predicted; every point gets the best other class (SPEC §9).
         post: grouping parameters.
@@ -51,7 +51,7 @@ def predict_batch(net: nn.Module, batch: Batch, thing_classes: tuple[int, ...], 
         Per frame, in batch order: (semantic (N_b,) int64, instance (N_b,) int64) on the CPU;
         instance ids are 1..K per frame, 0 for stuff.
     """
-    out = net(batch.points)
+    out = net(network_input(batch, net.cfg.uses_images))
     logits = out.point_logits.clone()
     logits[:, ignore_index] = float("-inf")
     sem = logits.argmax(dim=1)
@@ -99,6 +99,7 @@ def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: Postpr
     Args:
         net: LCPSNet (unwrapped), on ``device``.
         dataset: lcps_model.data.ShardDataset with labels; its manifest gives classes and min_points.
+            A fused net needs it opened with ``load_images=True``.
         device: where to run.
         post: grouping parameters.
         batch_size, workers: loader settings (results do not depend on them).

@@ -18,9 +18,10 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
-from lcps_model.batch import CameraPointBatch, PointBatch
+from lcps_model.batch import PointBatch
 from lcps_model.data import ShardDataset, collate_frames
 from lcps_model.data.collate import Batch
+from lcps_model.data.collate import network_input as collate_network_input
 from lcps_model.evaluate import PostprocessConfig
 from lcps_model.postprocess import panoptic_from_predictions
 
@@ -112,20 +113,13 @@ def semantic_from_logits(logits: Tensor, ignore_index: int) -> Tensor:
 
 
 def network_input(model: LoadedModel, batch: Batch) -> PointBatch:
-    """What the network's ``forward`` takes: the point batch, plus images and pairs for a fused model.
+    """What the network's ``forward`` takes: the point batch, plus images and pairs for a fused model
+    (``lcps_model.data.collate.network_input``, shared with training and evaluation).
 
     Raises:
         ValueError: a fused model but the batch was loaded without images.
     """
-    if not model.uses_camera:
-        return batch.points
-    if batch.images is None:
-        raise ValueError(f"frames {batch.tokens}: the model fuses camera images but the batch has none; "
-                         f"open the shards with images (open_dataset does).")
-    p = batch.points
-    return CameraPointBatch(xyz=p.xyz, intensity=p.intensity, batch_index=p.batch_index, batch_size=p.batch_size,
-                            images=batch.images, camera_valid=batch.camera_valid, camera_size=batch.camera_size,
-                            pair_point=batch.pair_point, pair_camera=batch.pair_camera, pair_uv=batch.pair_uv)
+    return collate_network_input(batch, model.uses_camera)
 
 
 @torch.no_grad()

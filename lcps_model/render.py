@@ -157,10 +157,13 @@ def bev_comparison(xyz: np.ndarray, pred: tuple[np.ndarray, np.ndarray], truth: 
     palette = class_palette(classes)
     left = bev_panel(xyz, panoptic_colours(*pred, palette), view, "prediction")
     _legend(left, classes, palette, pred[0])
+    _text(left, "things: one colour per instance", (10, view.size - 34), 0.4)
     if truth is None:
         right = bev_panel(xyz[:0], np.zeros((0, 3), np.uint8), view, "ground truth: none (unlabelled)")
     else:
         right = bev_panel(xyz, panoptic_colours(*truth, palette), view, "ground truth")
+        _legend(right, classes, palette, truth[0])
+    left[:, -1] = (160, 160, 160)  # divider between the panels
     return np.concatenate([left, right], axis=1)
 
 
@@ -201,7 +204,8 @@ def camera_mosaic(frame: FrameData, point_colours: np.ndarray) -> np.ndarray:
         for dr in (0, 1):
             for dc in (0, 1):
                 image[np.clip(row + dr, 0, h - 1), np.clip(col + dc, 0, w - 1)] = colours
-        _text(image, name, (4, 14), max(0.3, 0.45 * w / 640))
+        if w >= 160:  # a label on a thumbnail would hide it
+            _text(image, name, (4, 4 + int(24 * w / 640)), 0.6 * w / 640)
         tiles[name] = image
     h, w = next(iter(tiles.values())).shape[:2]
     rows = [np.concatenate([tiles.get(c, np.zeros((h, w, 3), np.uint8)) for c in line], axis=1)

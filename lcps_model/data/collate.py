@@ -8,7 +8,7 @@ from typing import Sequence
 
 import torch
 
-from lcps_model.batch import PointBatch
+from lcps_model.batch import CameraPointBatch, PointBatch
 from lcps_model.data.sample import FrameSample
 
 
@@ -66,6 +66,30 @@ class Batch:
 
         points = PointBatch(**{f.name: pin(getattr(self.points, f.name)) for f in dataclasses.fields(self.points)})
         return Batch(points=points, **{f.name: pin(getattr(self, f.name)) for f in dataclasses.fields(self) if f.name != "points"})
+
+
+def network_input(batch: Batch, uses_images: bool) -> PointBatch:
+    """What ``LCPSNet.forward`` takes: the points, plus images and pairs for a fused model.
+
+    Args:
+        batch: collated frames.
+        uses_images: the network has an image branch (``ModelConfig.uses_images``).
+
+    Returns:
+        ``batch.points`` for a LiDAR-only network, else a ``CameraPointBatch`` over the same tensors.
+
+    Raises:
+        ValueError: a fused network but the batch was loaded without images.
+    """
+    if not uses_images:
+        return batch.points
+    if batch.images is None:
+        raise ValueError(f"frames {batch.tokens}: the model fuses camera images but the batch has none; open the "
+                         f"shards with ShardDataset(..., load_images=True).")
+    p = batch.points
+    return CameraPointBatch(xyz=p.xyz, intensity=p.intensity, batch_index=p.batch_index, batch_size=p.batch_size,
+                            images=batch.images, camera_valid=batch.camera_valid, camera_size=batch.camera_size,
+                            pair_point=batch.pair_point, pair_camera=batch.pair_camera, pair_uv=batch.pair_uv)
 
 
 def collate_frames(samples: Sequence[FrameSample]) -> Batch:

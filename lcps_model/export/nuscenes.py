@@ -8,7 +8,7 @@ Layout written under ``out`` for an eval set ``S`` (what the devkit's evaluators
 
 One ``submission.json`` serves both folders. The panoptic evaluator reads ``meta.task``; the lidarseg
 ``validate_submission.py`` of the devkit wants exactly the five ``use_*`` keys, so for a lidarseg
-upload drop ``task`` (``submission_meta(..., task=None)``).
+upload drop ``task`` (``task=None``; the panoptic evaluator then defaults to "segmentation").
 """
 
 from __future__ import annotations
@@ -121,16 +121,18 @@ class NuScenesSubmission:
         num_classes: classes including ignore (17).
         use_camera: recorded in the meta block.
         ignore_index: the ignore class (0).
+        task: ``meta.task`` ("segmentation"), or None to leave it out (lidarseg validator).
     """
 
     def __init__(self, out: str | os.PathLike, eval_set: str, things: tuple[int, ...], num_classes: int,
-                 use_camera: bool, ignore_index: int = 0) -> None:
+                 use_camera: bool, ignore_index: int = 0, task: str | None = "segmentation") -> None:
         self.out = Path(out)
         self.eval_set = eval_set
         self.things = tuple(int(t) for t in things)
         self.num_classes = int(num_classes)
         self.use_camera = bool(use_camera)
         self.ignore_index = int(ignore_index)
+        self.task = task
         self.lidarseg_dir = self.out / "lidarseg" / eval_set
         self.panoptic_dir = self.out / "panoptic" / eval_set
         self.meta_path = self.out / eval_set / "submission.json"
@@ -157,7 +159,7 @@ class NuScenesSubmission:
 
     def finish(self) -> Path:
         """Write ``out/<eval_set>/submission.json``; returns its path."""
-        self.meta_path.write_text(json.dumps(submission_meta(self.use_camera), indent=2) + "\n")
+        self.meta_path.write_text(json.dumps(submission_meta(self.use_camera, self.task), indent=2) + "\n")
         return self.meta_path
 
 

@@ -58,7 +58,8 @@ class ExportSummary:
 def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike, out: str | os.PathLike,
                        fmt: str | None = None, eval_set: str | None = None, batch_size: int = 1,
                        device: torch.device | str = "cpu", render: int = 0, workers: int = 0,
-                       view: BevView = BevView(), progress: bool = True) -> ExportSummary:
+                       view: BevView = BevView(), meta_task: str | None = "segmentation",
+                       progress: bool = True) -> ExportSummary:
     """Predict every frame of ``shards`` with ``checkpoint`` and write the benchmark files.
 
     Args:
@@ -71,6 +72,8 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
         device: where the model runs.
         render: write pictures of the first ``render`` frames into ``out/render``.
         view: top-view window of the pictures.
+        meta_task: nuScenes ``submission.json`` ``meta.task``; None leaves it out (the devkit's
+            lidarseg validator accepts only the five ``use_*`` keys).
         progress: tqdm bar.
 
     Raises:
@@ -97,7 +100,7 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
             raise ValueError(f"{shards}: the shards were prepped from an explicit scene list (no split in the manifest); "
                              f"pass --eval-set NAME (e.g. val, test, mini_val).")
         writer = NuScenesSubmission(out, eval_set, model.things, len(classes["names"]), model.uses_camera,
-                                    model.ignore_index)
+                                    model.ignore_index, task=meta_task)
     else:
         eval_set = None
         writer = KittiSubmission(out, classes)

@@ -8,18 +8,29 @@ Public API::
                           grid_shape) -> (V, C)
     SimpleConcat(point_dim=256, pixel_dim=128, out_dim=256)(point_feats (N, 256),
                  pair_point (P,) int64, pair_pixel_feats (P, 128)) -> (N, 256)
+    camera_slots(CameraPointBatch) -> CameraSlots (present images, kept pairs, dropped count)
+    voxelize_pairs(pair_feats (P, C), pair_voxel (P,), voxel_indices (V, 4)) -> (theta_im (U, C), (U, 4))
+    LCPSFusion(ModelConfig): pair_features(batch) -> PairFeatures; propagate(...) (PVP);
+                             concatenate(...) (SC). Assembled by lcps_model.network.LCPSNet.
+
+``lcps_fusion`` is not imported here (it imports ``lcps_model.image`` and the config); import it as
+``lcps_model.fusion.lcps_fusion``.
 """
 
+from lcps_model.fusion.fused_pairs import CameraSlots, camera_slots, voxelize_pairs
 from lcps_model.fusion.neighbors import CENTER_SLOT, NUM_NEIGHBORS, neighbor_offsets, neighbor_table
 from lcps_model.fusion.pvp import PVP, pair_attention
 from lcps_model.fusion.simple_concat import SimpleConcat
 
 __all__ = [
     "CENTER_SLOT",
+    "CameraSlots",
     "NUM_NEIGHBORS",
     "PVP",
     "SimpleConcat",
+    "camera_slots",
     "neighbor_offsets",
     "neighbor_table",
     "pair_attention",
+    "voxelize_pairs",
 ]

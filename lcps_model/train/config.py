@@ -9,6 +9,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
+from lcps_model.config import ModelConfig, model_preset
 from lcps_model.data.augment import AugmentConfig
 from lcps_model.evaluate import PostprocessConfig
 from lcps_model.losses import LossConfig
@@ -19,8 +20,13 @@ class TrainConfig:
     """Everything that defines a training run (SPEC §6); saved as ``config.json`` in the run folder.
 
     Attributes:
-        model: model preset name (lcps_model.config.model_preset); class counts come from the
-            shard manifest.
+        model: model preset name (lcps_model.config.model_preset, e.g. "nuscenes" = full LCPS,
+            "nuscenes-baseline" = LiDAR only); class counts come from the shard manifest.
+        fusion: override of the preset's ``ModelConfig.fusion`` ("none" | "sc" | "pvp"), or None.
+        sara: override of the preset's ``ModelConfig.sara``, or None.
+        use_fog: override of the preset's ``ModelConfig.use_fog``, or None.
+        image_weights: local torchvision ``resnet18`` state-dict file for the image branch's
+            encoder (ImageNet initialisation), or None (random initialisation; never downloaded).
         epochs: passes over the training shards; ignored when ``max_steps`` is set.
         max_steps: optimiser steps of the whole run, or None to use ``epochs``.
         batch_size: frames per step per process (paper: 2 per GPU).
@@ -36,7 +42,8 @@ class TrainConfig:
         use_augment: apply ``augment`` during training (never at evaluation).
         loss: loss weights and masks.
         postprocess: panoptic grouping used by validation.
-        load_images: read the camera images (False for the LiDAR-only baseline).
+        load_images: read the camera images even for a LiDAR-only model (a model with an image
+            branch always reads them).
         val_every_steps: validate every N steps, or None for the end of every epoch.
         max_val_frames: validate on the first N frames only, or None for all.
         log_every: write a metrics line every N steps.
@@ -45,6 +52,10 @@ class TrainConfig:
     """
 
     model: str = "nuscenes"
+    fusion: str | None = None
+    sara: bool | None = None
+    use_fog: bool | None = None
+    image_weights: str | None = None
     epochs: int = 120
     max_steps: int | None = None
     batch_size: int = 2
@@ -81,6 +92,20 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.lr_decay_at={self.lr_decay_at} must be a run fraction in (0, 1].")
         if self.workers < 0:
             raise ValueError(f"TrainConfig.workers={self.workers} must be >= 0.")
+
+    def model_config(self, classes: dict[str, Any]) -> ModelConfig:
+        """The run's ModelConfig: the ``model`` preset with the switch overrides and the class block.
+
+        Args:
+            classes: the shard manifest's ``classes`` block (``names``, ``things``).
+
+        Raises:
+            ValueError: unknown preset or an invalid switch combination (e.g. sara without fusion).
+        """
+        switches = {"fusion": self.fusion, "sara": self.sara, "use_fog": self.use_fog}
+        return dataclasses.replace(model_preset(self.model), num_classes=len(classes["names"]),
+                                   thing_classes=tuple(int(t) for t in classes["things"]),
+                                   **{k: v for k, v in switches.items() if v is not None})
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready nested dict."""

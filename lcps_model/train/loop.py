@@ -23,7 +23,6 @@ from torch import nn
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from lcps_model.config import model_preset
 from lcps_model.data.collate import collate_frames
 from lcps_model.data.dataset import ShardDataset
 from lcps_model.data.sampler import FrameSampler
@@ -34,6 +33,7 @@ from lcps_model.train.config import TrainConfig
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
 from lcps_model.train.schedule import step_decay
 from lcps_model.train.step import forward_loss
+from schemas.manifest import read_manifest
 
 
 class NonFiniteLossError(RuntimeError):
@@ -96,23 +96,22 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
 
 def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path | None, resume: bool,
            ctx: DistContext, stop_after_steps: int | None, progress: bool) -> TrainResult:
-    train_ds = ShardDataset(train_folder, load_images=cfg.load_images,
-                            augment=cfg.augment if cfg.use_augment else None)
-    classes = train_ds.manifest.classes
+    classes = read_manifest(train_folder).classes
+    model_cfg = cfg.model_config(classes)
+    load_images = cfg.load_images or model_cfg.uses_images
+    train_ds = ShardDataset(train_folder, load_images=load_images, augment=cfg.augment if cfg.use_augment else None)
     val_ds = None
     if val_folder is not None:
-        val_ds = ShardDataset(val_folder, load_images=cfg.load_images)
+        val_ds = ShardDataset(val_folder, load_images=load_images)
         if val_ds.manifest.classes["names"] != classes["names"]:
             raise ValueError(f"{val_folder}: class names differ from the training shards {train_folder}; "
                              f"validate on shards of the same dataset.")
-    model_cfg = dataclasses.replace(model_preset(cfg.model), num_classes=len(classes["names"]),
-                                    thing_classes=tuple(int(t) for t in classes["things"]))
     loss_cfg = dataclasses.replace(cfg.loss, ignore_index=int(classes["ignore_index"]))
 
     # Weight init draws from the global RNG: seed it inside a fork so the caller's state is untouched.
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
-        net = LCPSNet(model_cfg)
+        net = LCPSNet(model_cfg, image_weights=cfg.image_weights)
     net = wrap_model(net.to(ctx.device), ctx, cfg.sync_bn)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = FrameSampler(len(train_ds), ctx.world_size, ctx.rank, shuffle=True, seed=cfg.seed)

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor, nn
 
 from lcps_model.config import GridConfig, ModelConfig
-from lcps_model.data.collate import Batch
+from lcps_model.data.collate import Batch, network_input
 from lcps_model.losses import LossConfig, LossTerms, panoptic_loss
 from lcps_model.network import NetOutput
 from lcps_model.targets import bev_instance_targets, voxel_labels
@@ -38,20 +38,25 @@ def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg:
     """Run ``net`` on a labelled batch and compute every loss term (SPEC §6).
 
     Args:
-        net: LCPSNet (or its DDP wrapper); called as ``net(batch.points)``.
+        net: LCPSNet (or its DDP wrapper); called on ``network_input(batch, model_cfg.uses_images)``
+            (images and pairs for a fused model) with the point labels (SARA's optional
+            ground-truth region class).
         batch: a labelled batch on the net's device.
         model_cfg: grid and thing classes used for the targets.
         loss_cfg: weights and masks.
 
     Returns:
-        (loss terms, raw network output).
+        (loss terms, raw network output). With SARA the terms include L_2D: the cross-entropy of
+        the pixel-classifier logits of every pair that reached the image branch against its
+        point's label (``sem_labels[out.pair_point]``, ignore class skipped), weight
+        ``loss_cfg.pixel_weight``; with FOG the BCE term, weight ``loss_cfg.fog_weight``.
 
     Raises:
         ValueError: the batch has no labels.
     """
     if batch.sem_labels is None or batch.inst_labels is None:
         raise ValueError(f"frames {batch.tokens} have no labels; training needs labelled shards.")
-    out: NetOutput = net(batch.points)
+    out: NetOutput = net(network_input(batch, model_cfg.uses_images), point_labels=batch.sem_labels)
     sem_voxel = voxel_labels(out.point_voxel, batch.sem_labels, out.voxel_logits.shape[0], model_cfg.num_classes,
                              ignore_index=loss_cfg.ignore_index)
     things = torch.tensor(model_cfg.thing_classes, dtype=torch.int64, device=batch.sem_labels.device)
@@ -65,6 +70,7 @@ def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg:
         batch.batch_size,
         (grid.shape[0], grid.shape[1]),
     )
+    pixel_labels = None if out.pair_logits is None else batch.sem_labels[out.pair_point]
     terms = panoptic_loss(out.voxel_logits, sem_voxel, out.center, out.offset, targets, fog_logits=out.fog,
-                          config=loss_cfg)
+                          pixel_logits=out.pair_logits, pixel_labels=pixel_labels, config=loss_cfg)
     return terms, out

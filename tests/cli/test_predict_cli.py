@@ -94,6 +94,15 @@ def _lidar_file(base, token):
     return Path(next(r["filename"] for r in records if r["token"] == token)).name
 
 
+def test_no_meta_task_gives_the_lidarseg_validator_keys(dataset, tmp_path):
+    base, _, ckpt = dataset
+    result = _predict(ckpt, base / "shards", tmp_path / "o", "--no-meta-task", "--eval-set", "val")
+    assert result.exit_code == 0, result.output
+    meta = json.loads((tmp_path / "o" / "val" / "submission.json").read_text())["meta"]
+    assert set(meta) == {"use_camera", "use_lidar", "use_radar", "use_map", "use_external"}
+    assert len(list((tmp_path / "o" / "lidarseg" / "val").iterdir())) == 2
+
+
 def test_predict_errors_are_named(dataset, tmp_path):
     base, _, ckpt = dataset
     bad = _predict(ckpt, base / "shards", tmp_path / "o", "--format", "semantickitti")

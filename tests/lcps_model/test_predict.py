@@ -108,3 +108,38 @@ def test_fused_model_gets_images_and_pairs(setup):
     assert network_input(model, batch) is batch.points
     with pytest.raises(ValueError, match="has none"):
         network_input(fused, collate_frames([ds[0]]))
+
+
+def test_export_unlabelled_shards_needs_eval_set(tmp_path):
+    from lcps_model.export.run import export_predictions
+
+    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=90, labelled=False)
+    ckpt = tiny_checkpoint(tmp_path / "m.pt")
+    with pytest.raises(ValueError, match="pass --eval-set"):
+        export_predictions(ckpt, shards, tmp_path / "o", progress=False)
+    summary = export_predictions(ckpt, shards, tmp_path / "o", eval_set="test", render=1, progress=False)
+    assert (summary.frames, summary.points, summary.eval_set) == (2, 180, "test")
+    assert sorted(p.name for p in (tmp_path / "o" / "lidarseg" / "test").iterdir()) == [
+        "tok0000_lidarseg.bin", "tok0001_lidarseg.bin"]
+    assert len(list((tmp_path / "o" / "panoptic" / "test").iterdir())) == 2
+    assert (tmp_path / "o" / "test" / "submission.json").is_file() and len(summary.pictures) == 2
+    assert "predicted 2 frames, 180 points" in summary.format_text()
+
+
+def test_fused_checkpoint_predicts_with_images(tmp_path):
+    cfg = model_preset("tiny-full")
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        net = LCPSNet(cfg)
+    ckpt = save_checkpoint(tmp_path / "f.pt", {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
+                                               "train_config": train_preset("tiny").to_dict(),
+                                               "classes": nuscenes_class_info()})
+    model = load_for_inference(ckpt, CPU)
+    assert model.uses_camera
+    ds = open_dataset(model, write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=120))
+    assert ds.load_images
+    one = list(iterate_predictions(model, ds, CPU, batch_size=1, progress=False))
+    two = list(iterate_predictions(model, ds, CPU, batch_size=2, progress=False))
+    for a, b in zip(one, two):  # SARA / PVP results of a frame do not depend on its batch company
+        assert np.array_equal(a.semantic, b.semantic) and np.array_equal(a.instance, b.instance)
+        assert a.num_points == 120 and (a.semantic >= 1).all()

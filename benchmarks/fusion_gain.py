@@ -1,0 +1,140 @@
+"""Does camera fusion help where only a camera can tell classes apart? Baseline vs fused LCPS, same budget.
+
+Chain: lcps_prep.synth (nuScenes format, several scenes; truck and trailer are colour twins: same
+shape, size and intensity, different colour, SPEC §13) -> lcps_prep prep of the training scenes and
+of held-out scenes -> train the LiDAR-only preset and the fused preset with the same steps, batch,
+learning rate, seed and augmentation -> evaluate both on the held-out scenes -> print PQ, PQ_th,
+PQ_st, mIoU and the per-class PQ of the colour twins.
+
+    .venv/bin/python benchmarks/fusion_gain.py [--steps 400] [--train-scenes 4] [--keyframes 6] \\
+        [--width 640 --height 360] [--work /tmp/lcps_fusion_gain]
+
+Generated data and shards are cached in --work (delete it after changing the data options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from lcps_model.config import model_preset
+from lcps_model.data import AugmentConfig, ShardDataset, collate_frames
+from lcps_model.evaluate import evaluate_dataset
+from lcps_model.losses import LossConfig
+from lcps_model.network import LCPSNet
+from lcps_model.train.step import forward_loss
+
+TRAIN_SCENES = ("scene-0061", "scene-0553", "scene-0655", "scene-0757", "scene-0796", "scene-1077",
+                "scene-1094", "scene-1100")
+HELD_OUT_SCENES = ("scene-0103", "scene-0916")
+TWINS = ("truck", "trailer")
+
+
+def make_shards(args: argparse.Namespace) -> tuple[Path, Path]:
+    """Generate the scenes once and prep the training and held-out shard folders (cached in --work)."""
+    from lcps_prep.config import PrepConfig
+    from lcps_prep.prep import run_prep
+    from lcps_prep.synth import SynthConfig, generate_nuscenes
+
+    train_scenes = TRAIN_SCENES[:args.train_scenes]
+    held_out = HELD_OUT_SCENES[:args.val_scenes]
+    root = args.work / "synth"
+    cfg = dataclasses.replace(SynthConfig.preset("test"), seed=args.seed, scenes=train_scenes + held_out,
+                              keyframes_per_scene=args.keyframes, width=args.width, height=args.height,
+                              lidar_sweeps=False, camera_sweeps=False, azimuth_steps=args.azimuth_steps,
+                              n_far=args.n_far, write_truth_images=False)
+    if not (root / "synth_manifest.json").is_file():
+        summary = generate_nuscenes(cfg, root, overwrite=True)
+        print(f"generated {len(cfg.scenes)} scenes x {cfg.keyframes_per_scene} keyframes at {cfg.width}x{cfg.height} "
+              f"in {summary.seconds:.0f} s; colour twins {summary.colour_twins}", flush=True)
+    folders = []
+    for name, scenes in (("train", train_scenes), ("held_out", held_out)):
+        out = args.work / f"shards_{name}"
+        if not (out / "manifest.json").is_file():
+            run_prep(PrepConfig(dataset="nuscenes", root=str(root), version=cfg.version, scenes=scenes,
+                                compensation=not args.no_compensation), out, progress=False)
+        folders.append(out)
+    return folders[0], folders[1]
+
+
+def train_model(preset: str, train_ds: ShardDataset, args: argparse.Namespace) -> LCPSNet:
+    """Adam, ``args.steps`` steps of ``args.batch_size`` frames, augmentation as in training (seeded)."""
+    classes = train_ds.manifest.classes
+    cfg = dataclasses.replace(model_preset(preset), num_classes=len(classes["names"]),
+                              thing_classes=tuple(int(t) for t in classes["things"]),
+                              grid=dataclasses.replace(model_preset(preset).grid, shape=tuple(args.grid)))
+    loss_cfg = LossConfig(ignore_index=int(classes["ignore_index"]))
+    torch.manual_seed(args.seed)  # weight init: the same seed for both models
+    net = LCPSNet(cfg, image_weights=args.image_weights if cfg.uses_images else None).train()
+    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
+    order = torch.Generator().manual_seed(args.seed)
+    tic = time.perf_counter()
+    for step in range(1, args.steps + 1):
+        frames = torch.randint(0, len(train_ds), (args.batch_size,), generator=order).tolist()
+        seeds = torch.randint(0, 2**31 - 1, (args.batch_size,), generator=order).tolist()
+        batch = collate_frames([train_ds[(f, s)] for f, s in zip(frames, seeds)])
+        terms, _ = forward_loss(net, batch, cfg, loss_cfg)
+        optimizer.zero_grad(set_to_none=True)
+        terms.total.backward()
+        optimizer.step()
+        if step % args.every == 0 or step == args.steps:
+            print(f"  {preset} step {step}/{args.steps} loss {float(terms.total.detach()):.3f} "
+                  f"({(time.perf_counter() - tic) / step:.2f} s/step)", flush=True)
+    return net.eval()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_fusion_gain"))
+    parser.add_argument("--baseline", default="tiny-baseline", help="LiDAR-only model preset")
+    parser.add_argument("--fused", default="tiny-full", help="fused model preset")
+    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--batch-size", type=int, default=2)
+    parser.add_argument("--lr", type=float, default=0.004)
+    parser.add_argument("--every", type=int, default=25, help="print the loss every N steps")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),
+                        help="grid replacing the preset's (the tiny 60x45x8 cells are coarser than many objects)")
+    parser.add_argument("--train-scenes", type=int, default=4)
+    parser.add_argument("--val-scenes", type=int, default=2)
+    parser.add_argument("--keyframes", type=int, default=6, help="keyframes per scene")
+    parser.add_argument("--width", type=int, default=640, help="original camera width (stored at 0.4)")
+    parser.add_argument("--height", type=int, default=360)
+    parser.add_argument("--azimuth-steps", type=int, default=720)
+    parser.add_argument("--n-far", type=int, default=10, help="far thing objects per scene (few LiDAR points)")
+    parser.add_argument("--no-compensation", action="store_true", help="prep without ACPA compensation")
+    parser.add_argument("--image-weights", type=Path, default=None, help="local torchvision resnet18 state dict")
+    args = parser.parse_args(argv)
+
+    train_dir, held_dir = make_shards(args)
+    rows = []
+    for preset in (args.baseline, args.fused):
+        images = model_preset(preset).uses_images
+        train_ds = ShardDataset(train_dir, load_images=images, augment=AugmentConfig())
+        held_ds = ShardDataset(held_dir, load_images=images)
+        print(f"{preset}: train {len(train_ds)} frames, held out {len(held_ds)} frames; {args.steps} steps x "
+              f"{args.batch_size} frames", flush=True)
+        tic = time.perf_counter()
+        net = train_model(preset, train_ds, args)
+        result = evaluate_dataset(net, held_ds, torch.device("cpu"), progress=False)
+        rows.append((preset, result, time.perf_counter() - tic))
+
+    print(f"\n{'model':<16} {'PQ':>6} {'PQ_th':>6} {'PQ_st':>6} {'mIoU':>6} " +
+          " ".join(f"{'PQ_' + t:>10}" for t in TWINS) + f" {'minutes':>8}")
+    for preset, res, seconds in rows:
+        twins = " ".join(f"{100 * res.per_class[t]['pq']:>10.1f}" for t in TWINS)
+        print(f"{preset:<16} {100 * res.pq:>6.1f} {100 * res.pq_th:>6.1f} {100 * res.pq_st:>6.1f} "
+              f"{100 * res.miou:>6.1f} {twins} {seconds / 60:>8.1f}")
+    (_, base, _), (_, fused, _) = rows
+    gain = {t: fused.per_class[t]["pq"] - base.per_class[t]["pq"] for t in TWINS}
+    print("colour-twin PQ gain (fused - baseline): " + ", ".join(f"{t} {100 * g:+.1f}" for t, g in gain.items()))
+    return 0 if all(g > 0 for g in gain.values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
