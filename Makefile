@@ -17,13 +17,23 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-# The main job end to end on a small generated nuScenes-format dataset.
+# The main job end to end on a small generated nuScenes-format dataset (about 5-10 minutes on 2 CPU
+# cores): generate, prep (ACPA shards), look, train the full LCPS model (tiny preset), evaluate,
+# export a benchmark submission with pictures, and score the submission files.
+DEMO_PRESET ?= tiny-full
+DEMO_STEPS ?= 60
 demo: $(STAMP)
+	rm -rf $(DEMO_DIR)
 	$(VENV)/bin/lcps-prep synth --preset demo --out $(DEMO_DIR)/nuscenes
 	$(VENV)/bin/lcps-prep nuscenes --root $(DEMO_DIR)/nuscenes --version v1.0-mini --split mini_train --out $(DEMO_DIR)/shards/train --workers 2
 	$(VENV)/bin/lcps-prep nuscenes --root $(DEMO_DIR)/nuscenes --version v1.0-mini --split mini_val --out $(DEMO_DIR)/shards/val --workers 2
 	$(VENV)/bin/lcps-prep inspect $(DEMO_DIR)/shards/train
 	$(VENV)/bin/lcps-prep overlay $(DEMO_DIR)/shards/train --frame 0 --out $(DEMO_DIR)/overlay_frame0.png
+	$(VENV)/bin/lcps-train $(DEMO_DIR)/shards/train --val $(DEMO_DIR)/shards/val --preset $(DEMO_PRESET) --max-steps $(DEMO_STEPS) --out $(DEMO_DIR)/run
+	$(VENV)/bin/lcps-eval shards $(DEMO_DIR)/run/best.pt $(DEMO_DIR)/shards/val --out $(DEMO_DIR)/metrics_shards.json
+	$(VENV)/bin/lcps-predict $(DEMO_DIR)/run/best.pt $(DEMO_DIR)/shards/val --out $(DEMO_DIR)/submission --render 2
+	$(VENV)/bin/lcps-eval nuscenes --root $(DEMO_DIR)/nuscenes --version v1.0-mini --eval-set mini_val --predictions $(DEMO_DIR)/submission --out $(DEMO_DIR)/metrics.json
+	@echo "demo outputs in $(DEMO_DIR)/: overlay_frame0.png, run/, submission/render/*.png, metrics.json"
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

@@ -47,7 +47,7 @@ def make_shards(args: argparse.Namespace) -> tuple[Path, Path]:
     cfg = dataclasses.replace(SynthConfig.preset("test"), seed=args.seed, scenes=train_scenes + held_out,
                               keyframes_per_scene=args.keyframes, width=args.width, height=args.height,
                               lidar_sweeps=False, camera_sweeps=False, azimuth_steps=args.azimuth_steps,
-                              n_far=args.n_far, write_truth_images=False)
+                              n_far=args.n_far, n_twins=args.n_twins, write_truth_images=False)
     if not (root / "synth_manifest.json").is_file():
         summary = generate_nuscenes(cfg, root, overwrite=True)
         print(f"generated {len(cfg.scenes)} scenes x {cfg.keyframes_per_scene} keyframes at {cfg.width}x{cfg.height} "
@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=360)
     parser.add_argument("--azimuth-steps", type=int, default=720)
     parser.add_argument("--n-far", type=int, default=10, help="far thing objects per scene (few LiDAR points)")
+    parser.add_argument("--n-twins", type=int, default=4, help="extra colour twins per scene at 15-40 m")
     parser.add_argument("--no-compensation", action="store_true", help="prep without ACPA compensation")
     parser.add_argument("--image-weights", type=Path, default=None, help="local torchvision resnet18 state dict")
     args = parser.parse_args(argv)

@@ -100,19 +100,18 @@ def align_cameras(
     Returns:
         K CameraPairs in camera order, point indices ascending within each.
     """
-    p = np.asarray(points_lidar, dtype=np.float64)
-    n = p.shape[0]
-    homogeneous = np.empty((4, n), dtype=np.float64)  # (4, N): rows x, y, z, 1
-    homogeneous[:3] = p.T
-    homogeneous[3] = 1.0
+    x, y, z = np.asarray(points_lidar, dtype=np.float64).T.copy()  # contiguous (N,) rows
     # Per camera four rows: camera-frame depth and the three pinhole rows uvw = K @ (M @ p)[:3].
-    # One (4K, 4) @ (4, N) product replaces K separate transforms.
     rows = []
     for m, k in zip(cam_from_lidar, intrinsics):
         m = np.asarray(m, dtype=np.float64)
         rows.append(m[2:3])
         rows.append(np.asarray(k, dtype=np.float64) @ m[:3])
-    projected = np.concatenate(rows, axis=0) @ homogeneous  # (4K, N)
+    a = np.concatenate(rows, axis=0)  # (4K, 4)
+    # Written out as broadcast multiply-adds rather than one (4K, 4) @ (4, N) BLAS call: a
+    # multithreaded BLAS spins badly for this thin product on a busy machine (5x slower), while
+    # these loops run at memory speed in every prep worker process.
+    projected = a[:, 3:4] + a[:, 0:1] * x + a[:, 1:2] * y + a[:, 2:3] * z  # (4K, N)
     out = []
     for c, (width, height) in enumerate(sizes):
         depth, uvw = projected[4 * c], projected[4 * c + 1: 4 * c + 4]

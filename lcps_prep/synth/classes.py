@@ -33,10 +33,12 @@ INTENSITY = {
 COLOUR_BGR = {
     ROAD: (70, 70, 72), SIDEWALK: (165, 170, 175), TERRAIN: (60, 120, 110), MANMADE: (120, 140, 170),
     VEGETATION: (40, 140, 50), PEDESTRIAN: (60, 40, 200), BARRIER: (30, 200, 240), CONE: (0, 110, 255),
-    BICYCLE: (200, 60, 160), BUS: (40, 200, 230), CAR: (200, 80, 40), CONSTRUCTION: (20, 170, 210),
-    MOTORCYCLE: (130, 20, 90), TRAILER: (30, 110, 240), TRUCK: (210, 160, 40),
+    BICYCLE: (200, 60, 160), BUS: (40, 200, 230), CAR: (215, 215, 210), CONSTRUCTION: (20, 170, 210),
+    MOTORCYCLE: (130, 20, 90), TRAILER: (225, 70, 20), TRUCK: (20, 20, 225),
 }
-"""general class -> base colour, BGR 0..255."""
+"""general class -> base colour, BGR 0..255. The colour twins are saturated red (truck) and blue
+(trailer) of equal brightness, far from each other and from the sky, so the camera tells them apart
+even in a few pixels of a 0.4-scale image."""
 
 TEXTURE = {
     ROAD: "lanes", SIDEWALK: "tiles", TERRAIN: "noise", MANMADE: "windows", VEGETATION: "leaves",

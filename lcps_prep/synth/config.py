@@ -28,6 +28,7 @@ class SynthConfig:
         intensity_noise: standard deviation of the intensity noise (same for every class).
         n_moving: moving thing objects per scene (cars in the lanes, walking pedestrians).
         n_far: thing objects placed 40-90 m from the ego path start.
+        n_twins: extra colour twins (truck / trailer, alternating) at 15-40 m, half of them moving.
         jpeg_quality: cv2 JPEG quality of the written images.
         write_truth_images: also write per-keyframe camera object-id / depth images into synth_truth.
     """
@@ -47,6 +48,7 @@ class SynthConfig:
     intensity_noise: float = 1.5
     n_moving: int = 6
     n_far: int = 6
+    n_twins: int = 4
     jpeg_quality: int = 90
     write_truth_images: bool = True
 
@@ -79,6 +81,9 @@ class SynthConfig:
             raise ValueError(f"SynthConfig.keyframes_per_scene must be >= 1, got {self.keyframes_per_scene}.")
         if self.width < 16 or self.height < 9:
             raise ValueError(f"SynthConfig image size must be at least 16x9, got {self.width}x{self.height}.")
+        if self.n_moving < 0 or self.n_far < 0 or self.n_twins < 0:
+            raise ValueError(f"SynthConfig object counts must be >= 0, got n_moving={self.n_moving}, "
+                             f"n_far={self.n_far}, n_twins={self.n_twins}.")
         if self.azimuth_steps < 8:
             raise ValueError(f"SynthConfig.azimuth_steps must be >= 8, got {self.azimuth_steps}.")
         if self.ego_speed < 0 or self.max_range <= 1.0:

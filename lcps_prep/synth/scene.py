@@ -43,7 +43,7 @@ class SceneWriter:
         duration = (cfg.keyframes_per_scene - 1) * rig.KEYFRAME_PERIOD_US / 1e6
         start = (float(rng.uniform(200, 1800)), float(rng.uniform(200, 1800)))
         self.path = EgoPath(start, float(rng.uniform(-np.pi, np.pi)), cfg.ego_speed, cfg.yaw_rate)
-        self.world: World = build_world(self.path, duration, cfg.n_moving, cfg.n_far, rng)
+        self.world: World = build_world(self.path, duration, cfg.n_moving, cfg.n_far, rng, cfg.n_twins)
         self.times = rig.sensor_times(self.start_us, cfg.keyframes_per_scene, cfg.lidar_sweeps, cfg.camera_sweeps)
 
     def seconds(self, ts: int) -> float:

@@ -107,8 +107,12 @@ class _Builder:
                  yaw_offset, speed, tint)
 
 
-def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: np.random.Generator) -> World:
+def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: np.random.Generator,
+                n_twins: int = 0) -> World:
     """A street scene around the ego path for a scene of ``duration`` seconds.
+
+    Half of the parked vehicles are colour twins, alternating between the two classes of each
+    pair, so every scene (training or held out) holds both twins in about equal numbers.
 
     Args:
         path: ego path.
@@ -116,6 +120,8 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
         n_moving: moving things (lane traffic, walking pedestrians).
         n_far: things 40-90 m ahead of / behind some ego position of the scene.
         rng: the scene's generator (the only randomness).
+        n_twins: extra colour twins at mid range (15-40 m from some ego position), alternating
+            classes, half of them driving in the lanes, half parked.
     """
     b = _Builder(path, rng)
     length = path.speed * duration
@@ -133,13 +139,18 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
             r, h = rng.uniform(0.6, 1.4), rng.uniform(3, 7)
             b.add(CYLINDER, C.VEGETATION, (r, r, h / 2), s, side * rng.uniform(11.5, 13.5), tint=rng.uniform(0.8, 1.2))
             s += rng.uniform(9, 20)
-    near = (C.CAR, C.CAR, C.TRUCK, C.TRAILER, C.BUS, C.CONSTRUCTION, C.MOTORCYCLE, C.CAR, C.TRAILER, C.TRUCK)
+    near = (C.CAR, C.CAR, C.BUS, C.CONSTRUCTION, C.MOTORCYCLE, C.CAR)
+    twins = tuple(c for pair in C.COLOUR_TWINS for c in pair)
+    n_twin = 0
     slots = np.arange(-30.0, min(length + 60.0, 240.0), 11.0)
     for i, s in enumerate(slots):  # parked vehicles at the road edges
         side = 1.0 if i % 2 else -1.0
         if rng.uniform() < 0.8:
-            b.thing(near[int(rng.integers(len(near)))], s + rng.uniform(-1, 1), side * 5.4,
-                    yaw_offset=float(rng.choice([0.0, np.pi])))
+            if rng.uniform() < 0.5:
+                cls, n_twin = twins[n_twin % len(twins)], n_twin + 1
+            else:
+                cls = near[int(rng.integers(len(near)))]
+            b.thing(cls, s + rng.uniform(-1, 1), side * 5.4, yaw_offset=float(rng.choice([0.0, np.pi])))
     for s in np.arange(-20.0, min(length + 50.0, 200.0), 6.0):  # sidewalk and kerb furniture
         side = float(rng.choice([-1.0, 1.0]))
         cls = (C.PEDESTRIAN, C.BICYCLE, C.BARRIER, C.CONE)[int(rng.integers(4))]
@@ -154,6 +165,15 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
             b.thing(C.CAR, rng.uniform(15, 80), -3.5, speed=-rng.uniform(6, 12))
         else:
             b.thing(C.PEDESTRIAN, rng.uniform(-10, 30), float(rng.choice([-8.6, 8.6])), speed=rng.uniform(1.0, 1.8))
+    for i in range(n_twins):  # colour twins at mid range, driving or parked
+        cls = twins[(n_twin + i) % len(twins)]
+        s_ref = rng.uniform(0, length) if length > 0 else 0.0
+        s = s_ref + float(rng.choice([-1.0, 1.0])) * rng.uniform(15, 40)
+        if i % 2:
+            b.thing(cls, s, float(rng.choice([-1.0, 1.0])) * 5.4, yaw_offset=float(rng.choice([0.0, np.pi])))
+        else:
+            lane = float(rng.choice([-1.0, 1.0]))
+            b.thing(cls, s, lane * 3.5, speed=lane * rng.uniform(4, 10))
     far = (C.CAR, C.PEDESTRIAN, C.TRUCK, C.TRAILER, C.CONE, C.BARRIER)
     for i in range(n_far):  # far objects in the lanes / on the sidewalk
         s_ref = rng.uniform(0, length) if length > 0 else 0.0
