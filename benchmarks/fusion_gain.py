@@ -6,8 +6,8 @@ of held-out scenes -> train the LiDAR-only preset and the fused preset with the 
 learning rate, seed and augmentation -> evaluate both on the held-out scenes -> print PQ, PQ_th,
 PQ_st, mIoU and the per-class PQ of the colour twins.
 
-    .venv/bin/python benchmarks/fusion_gain.py [--steps 400] [--train-scenes 4] [--keyframes 6] \\
-        [--width 640 --height 360] [--work /tmp/lcps_fusion_gain]
+    .venv/bin/python benchmarks/fusion_gain.py [--steps 700] [--train-scenes 8] [--keyframes 6] \\
+        [--width 480 --height 270] [--n-twins 6] [--work /tmp/lcps_fusion_gain]
 
 Generated data and shards are cached in --work (delete it after changing the data options).
 """
@@ -93,24 +93,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_fusion_gain"))
     parser.add_argument("--baseline", default="tiny-baseline", help="LiDAR-only model preset")
     parser.add_argument("--fused", default="tiny-full", help="fused model preset")
-    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument("--steps", type=int, default=700)
     parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--lr", type=float, default=0.004)
     parser.add_argument("--every", type=int, default=25, help="print the loss every N steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),
                         help="grid replacing the preset's (the tiny 60x45x8 cells are coarser than many objects)")
-    parser.add_argument("--train-scenes", type=int, default=4)
+    parser.add_argument("--train-scenes", type=int, default=8)
     parser.add_argument("--val-scenes", type=int, default=2)
     parser.add_argument("--keyframes", type=int, default=6, help="keyframes per scene")
-    parser.add_argument("--width", type=int, default=640, help="original camera width (stored at 0.4)")
-    parser.add_argument("--height", type=int, default=360)
+    parser.add_argument("--width", type=int, default=480, help="original camera width (stored at 0.4)")
+    parser.add_argument("--height", type=int, default=270)
     parser.add_argument("--azimuth-steps", type=int, default=720)
     parser.add_argument("--n-far", type=int, default=10, help="far thing objects per scene (few LiDAR points)")
-    parser.add_argument("--n-twins", type=int, default=4, help="extra colour twins per scene at 15-40 m")
+    parser.add_argument("--n-twins", type=int, default=6, help="extra colour twins per scene at 15-40 m")
     parser.add_argument("--no-compensation", action="store_true", help="prep without ACPA compensation")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch intra-op threads (1: a busy shared CPU stalls multi-threaded ops for seconds)")
     parser.add_argument("--image-weights", type=Path, default=None, help="local torchvision resnet18 state dict")
     args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
 
     train_dir, held_dir = make_shards(args)
     rows = []

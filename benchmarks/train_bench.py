@@ -9,7 +9,7 @@ Each (preset, batch) case runs in a fresh subprocess so that its peak memory is 
 the peak is the growth of the process's max RSS (``resource.getrusage``) over the RSS after the
 model and inputs exist; on CUDA ``torch.cuda.max_memory_allocated``.
 
-Usage: python benchmarks/train_bench.py [--presets tiny nuscenes] [--batches 1 2] [--steps 2]
+Usage: python benchmarks/train_bench.py [--presets tiny nuscenes-baseline] [--batches 1 2] [--steps 2]
        [--warmup 1] [--device cpu] [--threads N] [--fog]
 The nuScenes preset takes minutes per step on a 2-core CPU: use --steps 1 --warmup 0 there.
 """
@@ -105,7 +105,7 @@ def run_case(preset: str, batch_size: int, steps: int, warmup: int, device: str,
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--presets", nargs="+", default=["tiny", "nuscenes"])
+    parser.add_argument("--presets", nargs="+", default=["tiny", "nuscenes-baseline"])
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--steps", type=int, default=2, help="timed steps")
     parser.add_argument("--warmup", type=int, default=1, help="untimed steps before the timed ones")

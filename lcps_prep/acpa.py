@@ -101,28 +101,25 @@ def align_cameras(
         K CameraPairs in camera order, point indices ascending within each.
     """
     x, y, z = np.asarray(points_lidar, dtype=np.float64).T.copy()  # contiguous (N,) rows
-    # Per camera four rows: camera-frame depth and the three pinhole rows uvw = K @ (M @ p)[:3].
-    rows = []
-    for m, k in zip(cam_from_lidar, intrinsics):
-        m = np.asarray(m, dtype=np.float64)
-        rows.append(m[2:3])
-        rows.append(np.asarray(k, dtype=np.float64) @ m[:3])
-    a = np.concatenate(rows, axis=0)  # (4K, 4)
-    # Written out as broadcast multiply-adds rather than one (4K, 4) @ (4, N) BLAS call: a
-    # multithreaded BLAS spins badly for this thin product on a busy machine (5x slower), while
+    # Written out as broadcast multiply-adds rather than (K, 4) @ (4, N) BLAS products: a
+    # multithreaded BLAS spins badly for these thin products on a busy machine (5x slower), while
     # these loops run at memory speed in every prep worker process.
-    projected = a[:, 3:4] + a[:, 0:1] * x + a[:, 1:2] * y + a[:, 2:3] * z  # (4K, N)
+    m_all = np.stack([np.asarray(m, dtype=np.float64) for m in cam_from_lidar])  # (K, 4, 4)
+    depth_rows = m_all[:, 2]  # (K, 4): camera-frame z of every point in every camera first,
+    depth = depth_rows[:, 3:4] + depth_rows[:, 0:1] * x + depth_rows[:, 1:2] * y + depth_rows[:, 2:3] * z  # (K, N)
     out = []
     for c, (width, height) in enumerate(sizes):
-        depth, uvw = projected[4 * c], projected[4 * c + 1: 4 * c + 4]
-        idx = np.flatnonzero(depth > min_depth)
-        w = uvw[2, idx]
-        u = uvw[0, idx] / w
-        v = uvw[1, idx] / w
+        # ... then the pinhole rows uvw = (K @ M[:3]) @ p only for the points in front of camera c.
+        idx = np.flatnonzero(depth[c] > min_depth)
+        a = np.asarray(intrinsics[c], dtype=np.float64) @ m_all[c, :3]  # (3, 4)
+        px, py, pz = x[idx], y[idx], z[idx]
+        uvw = a[:, 3:4] + a[:, 0:1] * px + a[:, 1:2] * py + a[:, 2:3] * pz  # (3, n_front)
+        u = uvw[0] / uvw[2]
+        v = uvw[1] / uvw[2]
         inside = (u >= 0) & (u <= width - 1) & (v >= 0) & (v <= height - 1)
         keep = idx[inside]
         uv = np.stack([u[inside], v[inside]], axis=1)
-        out.append(CameraPairs(point_index=keep.astype(np.int32), uv=uv, depth=depth[keep]))
+        out.append(CameraPairs(point_index=keep.astype(np.int32), uv=uv, depth=depth[c, keep]))
     return out
 
 

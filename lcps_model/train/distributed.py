@@ -77,7 +77,11 @@ def wrap_model(net: nn.Module, ctx: DistContext, sync_bn: bool) -> nn.Module:
         if ctx.device.type != "cuda":
             raise ValueError("sync_bn=true needs CUDA devices; set sync_bn=false for CPU (gloo) training.")
         net = nn.SyncBatchNorm.convert_sync_batchnorm(net)
-    return DistributedDataParallel(net, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None)
+    # A fused model skips its image branch on a batch without point-pixel pairs, which leaves those
+    # parameters without gradient on that rank; DDP must then be told to expect unused parameters.
+    uses_images = bool(getattr(getattr(net, "cfg", None), "uses_images", False))
+    return DistributedDataParallel(net, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None,
+                                   find_unused_parameters=uses_images)
 
 
 def all_reduce_max(value: float, ctx: DistContext) -> float:

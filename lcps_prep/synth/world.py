@@ -111,8 +111,9 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
                 n_twins: int = 0) -> World:
     """A street scene around the ego path for a scene of ``duration`` seconds.
 
-    Half of the parked vehicles are colour twins, alternating between the two classes of each
-    pair, so every scene (training or held out) holds both twins in about equal numbers.
+    Parked colour twins alternate between the two classes of each pair, so every scene (training
+    or held out) holds both twins in about equal numbers (the random draws, hence the geometry,
+    are those of a plain uniform pick).
 
     Args:
         path: ego path.
@@ -139,17 +140,16 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
             r, h = rng.uniform(0.6, 1.4), rng.uniform(3, 7)
             b.add(CYLINDER, C.VEGETATION, (r, r, h / 2), s, side * rng.uniform(11.5, 13.5), tint=rng.uniform(0.8, 1.2))
             s += rng.uniform(9, 20)
-    near = (C.CAR, C.CAR, C.BUS, C.CONSTRUCTION, C.MOTORCYCLE, C.CAR)
+    near = (C.CAR, C.CAR, C.TRUCK, C.TRAILER, C.BUS, C.CONSTRUCTION, C.MOTORCYCLE, C.CAR, C.TRAILER, C.TRUCK)
     twins = tuple(c for pair in C.COLOUR_TWINS for c in pair)
     n_twin = 0
     slots = np.arange(-30.0, min(length + 60.0, 240.0), 11.0)
     for i, s in enumerate(slots):  # parked vehicles at the road edges
         side = 1.0 if i % 2 else -1.0
         if rng.uniform() < 0.8:
-            if rng.uniform() < 0.5:
+            cls = near[int(rng.integers(len(near)))]
+            if cls in twins:  # which twin alternates, so both are equally frequent in every scene
                 cls, n_twin = twins[n_twin % len(twins)], n_twin + 1
-            else:
-                cls = near[int(rng.integers(len(near)))]
             b.thing(cls, s + rng.uniform(-1, 1), side * 5.4, yaw_offset=float(rng.choice([0.0, np.pi])))
     for s in np.arange(-20.0, min(length + 50.0, 200.0), 6.0):  # sidewalk and kerb furniture
         side = float(rng.choice([-1.0, 1.0]))
