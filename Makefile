@@ -21,7 +21,7 @@ setup: $(STAMP)
 # cores): generate, prep (ACPA shards), look, train the full LCPS model (tiny preset), evaluate,
 # export a benchmark submission with pictures, and score the submission files.
 DEMO_PRESET ?= tiny-full
-DEMO_STEPS ?= 60
+DEMO_STEPS ?= 120
 demo: $(STAMP)
 	rm -rf $(DEMO_DIR)
 	$(VENV)/bin/lcps-prep synth --preset demo --out $(DEMO_DIR)/nuscenes

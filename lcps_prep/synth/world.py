@@ -166,7 +166,9 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
         else:
             b.thing(C.PEDESTRIAN, rng.uniform(-10, 30), float(rng.choice([-8.6, 8.6])), speed=rng.uniform(1.0, 1.8))
     for i in range(n_twins):  # colour twins at mid range, driving or parked
-        cls = twins[(n_twin + i) % len(twins)]
+        # i // 2 alternates the class over (driving, parked) couples: both twins drive and park
+        # equally often, so "in a lane" says nothing about which twin it is.
+        cls = twins[(n_twin + i // 2) % len(twins)]
         s_ref = rng.uniform(0, length) if length > 0 else 0.0
         s = s_ref + float(rng.choice([-1.0, 1.0])) * rng.uniform(15, 40)
         if i % 2:
