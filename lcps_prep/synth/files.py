@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import io
+import json
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -44,3 +46,41 @@ def write_points(path: Path, points: np.ndarray) -> None:
     """Write (N, 5) points as raw little-endian float32 (nuScenes .pcd.bin)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(np.ascontiguousarray(points, dtype="<f4").tobytes())
+
+
+def prepare_output(out_root: Path, marker: str, generator: str, overwrite: bool, owned) -> None:
+    """Make ``out_root`` ready for a generator: create it, or replace that generator's previous output.
+
+    Args:
+        out_root: the output folder.
+        marker: file name the generator writes into every output it makes.
+        generator: its name, for the error messages.
+        overwrite: replace a previous output of this generator.
+        owned: callable ``owned(previous_marker_json) -> iterable of names`` under out_root that a
+            previous output consists of (removed before regenerating).
+
+    Raises:
+        NotADirectoryError: out_root is a file.
+        FileExistsError: out_root is not empty and not this generator's output, or is one and
+            overwrite is False.
+    """
+    if out_root.exists() and not out_root.is_dir():
+        raise NotADirectoryError(f"Output {out_root} exists and is not a folder; pass a folder path.")
+    if not out_root.exists() or not any(out_root.iterdir()):
+        out_root.mkdir(parents=True, exist_ok=True)
+        return
+    marker_path = out_root / marker
+    if not marker_path.is_file():
+        raise FileExistsError(
+            f"Output folder {out_root} is not empty and is not a {generator} output (no {marker}); "
+            f"refusing to write into it. Choose a new or empty folder.")
+    if not overwrite:
+        raise FileExistsError(
+            f"Output folder {out_root} holds a previous generated dataset; "
+            f"pass overwrite=True (`lcps-prep synth --overwrite`) to replace it.")
+    for name in owned(json.loads(marker_path.read_text())):
+        target = out_root / name
+        if target.is_dir():
+            shutil.rmtree(target)
+        elif target.exists():
+            target.unlink()

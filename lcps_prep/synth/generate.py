@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -13,7 +12,7 @@ import numpy as np
 from lcps_prep.synth import rig
 from lcps_prep.synth.classes import COLOUR_TWINS
 from lcps_prep.synth.config import SynthConfig
-from lcps_prep.synth.files import write_png
+from lcps_prep.synth.files import prepare_output, write_png
 from lcps_prep.synth.scene import SceneWriter
 from lcps_prep.synth.tables import Tables, new_token
 from lcps_prep.synth.truth import TRUTH_DIR
@@ -51,30 +50,6 @@ class SynthSummary:
     seconds: float
 
 
-def _prepare(out_root: Path, version: str, overwrite: bool) -> None:
-    """Refuse a non-empty folder unless it is a previous synth output and overwrite is True."""
-    if out_root.exists() and not out_root.is_dir():
-        raise NotADirectoryError(f"Output {out_root} exists and is not a folder; pass a folder path.")
-    if not out_root.exists() or not any(out_root.iterdir()):
-        out_root.mkdir(parents=True, exist_ok=True)
-        return
-    marker = out_root / MARKER
-    if not marker.is_file():
-        raise FileExistsError(
-            f"Output folder {out_root} is not empty and is not a generate_nuscenes output (no {MARKER}); "
-            f"refusing to write into it. Choose a new or empty folder.")
-    if not overwrite:
-        raise FileExistsError(
-            f"Output folder {out_root} holds a previous generated dataset; pass overwrite=True (`lcps-prep synth --overwrite`) to replace it.")
-    previous = json.loads(marker.read_text()).get("config", {}).get("version", version)
-    for name in _OWNED + (previous, version):
-        target = out_root / name
-        if target.is_dir():
-            shutil.rmtree(target)
-        elif target.exists():
-            target.unlink()
-
-
 def generate_nuscenes(cfg: SynthConfig, out_root: Path, overwrite: bool = False) -> SynthSummary:
     """Generate a nuScenes-format dataset (tables, samples, sweeps, lidarseg, panoptic, maps) and truth.
 
@@ -96,7 +71,8 @@ def generate_nuscenes(cfg: SynthConfig, out_root: Path, overwrite: bool = False)
     started = time.perf_counter()
     cfg.validate()
     out_root = Path(out_root)
-    _prepare(out_root, cfg.version, overwrite)
+    prepare_output(out_root, MARKER, "generate_nuscenes", overwrite,
+                   lambda previous: _OWNED + (previous.get("config", {}).get("version", cfg.version), cfg.version))
     manifest = {"generator": "lcps_prep.synth", "status": "incomplete", "config": asdict(cfg)}
     (out_root / MARKER).write_text(json.dumps(manifest, indent=1) + "\n")
     master = np.random.default_rng(cfg.seed)

@@ -21,7 +21,6 @@ camera (image_2, image_3) ``uv_<cam>`` (N, 2) float64 true pixel (nan behind the
 from __future__ import annotations
 
 import json
-import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -30,7 +29,7 @@ import numpy as np
 
 from lcps_prep.synth import kitti_rig as KR
 from lcps_prep.synth.camera import render_camera
-from lcps_prep.synth.files import write_npz, write_png
+from lcps_prep.synth.files import prepare_output, write_npz, write_png
 from lcps_prep.synth.kitti_config import KittiSynthConfig
 from lcps_prep.synth.kitti_files import write_calib, write_label, write_poses, write_scan, write_times
 from lcps_prep.synth.lidar import Sweep, lidar_sweep
@@ -59,27 +58,6 @@ class KittiSynthSummary:
     sequences: tuple[str, ...]
     n_points: dict
     seconds: float
-
-
-def _prepare(out_root: Path, overwrite: bool) -> None:
-    """Refuse a non-empty folder unless it is a previous output and overwrite is True."""
-    if out_root.exists() and not out_root.is_dir():
-        raise NotADirectoryError(f"Output {out_root} exists and is not a folder; pass a folder path.")
-    if not out_root.exists() or not any(out_root.iterdir()):
-        out_root.mkdir(parents=True, exist_ok=True)
-        return
-    if not (out_root / MARKER).is_file():
-        raise FileExistsError(f"Output folder {out_root} is not empty and is not a generate_semantickitti output "
-                              f"(no {MARKER}); refusing to write into it. Choose a new or empty folder.")
-    if not overwrite:
-        raise FileExistsError(f"Output folder {out_root} holds a previous generated dataset; "
-                              f"pass overwrite=True (`lcps-prep synth --overwrite`) to replace it.")
-    for name in ("sequences", TRUTH_DIR, MARKER):
-        target = out_root / name
-        if target.is_dir():
-            shutil.rmtree(target)
-        elif target.exists():
-            target.unlink()
 
 
 def raw_labels(world: World, sweep: Sweep) -> tuple[np.ndarray, np.ndarray]:
@@ -174,7 +152,8 @@ def generate_semantickitti(cfg: KittiSynthConfig, out_root: Path, overwrite: boo
     started = time.perf_counter()
     cfg.validate()
     out_root = Path(out_root)
-    _prepare(out_root, overwrite)
+    prepare_output(out_root, MARKER, "generate_semantickitti", overwrite,
+                   lambda previous: ("sequences", TRUTH_DIR, MARKER))
     manifest = {"generator": "lcps_prep.synth.kitti", "status": "incomplete", "config": asdict(cfg)}
     (out_root / MARKER).write_text(json.dumps(manifest, indent=1) + "\n")
     seeds = np.random.default_rng(cfg.seed).integers(0, 2**63, size=len(cfg.sequences))
