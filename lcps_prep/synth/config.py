@@ -79,17 +79,31 @@ class SynthConfig:
             raise ValueError(f"SynthConfig.scenes must be non-empty and unique, got {self.scenes}.")
         if self.keyframes_per_scene < 1:
             raise ValueError(f"SynthConfig.keyframes_per_scene must be >= 1, got {self.keyframes_per_scene}.")
-        if self.width < 16 or self.height < 9:
-            raise ValueError(f"SynthConfig image size must be at least 16x9, got {self.width}x{self.height}.")
         if self.n_moving < 0 or self.n_far < 0 or self.n_twins < 0:
             raise ValueError(f"SynthConfig object counts must be >= 0, got n_moving={self.n_moving}, "
                              f"n_far={self.n_far}, n_twins={self.n_twins}.")
-        if self.azimuth_steps < 8:
-            raise ValueError(f"SynthConfig.azimuth_steps must be >= 8, got {self.azimuth_steps}.")
-        if self.ego_speed < 0 or self.max_range <= 1.0:
-            raise ValueError(f"SynthConfig needs ego_speed >= 0 and max_range > 1 m, "
-                             f"got {self.ego_speed} and {self.max_range}.")
-        if abs(self.yaw_rate) > 1e-9 and self.ego_speed / abs(self.yaw_rate) < 60.0:
-            raise ValueError(f"SynthConfig: turn radius ego_speed/yaw_rate = "
-                             f"{self.ego_speed / abs(self.yaw_rate):.1f} m is below 60 m; the roadside "
-                             f"world would fold over. Lower yaw_rate or raise ego_speed.")
+        validate_sensors_and_motion(self, "SynthConfig")
+
+
+def validate_sensors_and_motion(cfg, name: str) -> None:
+    """The checks both generators' configs share: image size, azimuth steps, speed, range, turn radius.
+
+    Args:
+        cfg: a SynthConfig or KittiSynthConfig (fields width, height, azimuth_steps, ego_speed,
+            max_range, yaw_rate).
+        name: the config class name, used in the messages.
+
+    Raises:
+        ValueError: naming the field and the value.
+    """
+    if cfg.width < 16 or cfg.height < 9:
+        raise ValueError(f"{name} image size must be at least 16x9, got {cfg.width}x{cfg.height}.")
+    if cfg.azimuth_steps < 8:
+        raise ValueError(f"{name}.azimuth_steps must be >= 8, got {cfg.azimuth_steps}.")
+    if cfg.ego_speed < 0 or cfg.max_range <= 1.0:
+        raise ValueError(f"{name} needs ego_speed >= 0 and max_range > 1 m, "
+                         f"got {cfg.ego_speed} and {cfg.max_range}.")
+    if abs(cfg.yaw_rate) > 1e-9 and cfg.ego_speed / abs(cfg.yaw_rate) < 60.0:
+        raise ValueError(f"{name}: turn radius ego_speed/yaw_rate = "
+                         f"{cfg.ego_speed / abs(cfg.yaw_rate):.1f} m is below 60 m; the roadside "
+                         f"world would fold over. Lower yaw_rate or raise ego_speed.")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from lcps_prep.synth.config import validate_sensors_and_motion
+
 
 @dataclass(frozen=True)
 class KittiSynthConfig:
@@ -65,14 +67,4 @@ class KittiSynthConfig:
                 raise ValueError(f"KittiSynthConfig.sequences: {s!r} is not a two-digit sequence name like '08'.")
         if self.scans_per_sequence < 1:
             raise ValueError(f"KittiSynthConfig.scans_per_sequence must be >= 1, got {self.scans_per_sequence}.")
-        if self.width < 16 or self.height < 9:
-            raise ValueError(f"KittiSynthConfig image size must be at least 16x9, got {self.width}x{self.height}.")
-        if self.azimuth_steps < 8:
-            raise ValueError(f"KittiSynthConfig.azimuth_steps must be >= 8, got {self.azimuth_steps}.")
-        if self.ego_speed < 0 or self.max_range <= 1.0:
-            raise ValueError(f"KittiSynthConfig needs ego_speed >= 0 and max_range > 1 m, "
-                             f"got {self.ego_speed} and {self.max_range}.")
-        if abs(self.yaw_rate) > 1e-9 and self.ego_speed / abs(self.yaw_rate) < 60.0:
-            raise ValueError(f"KittiSynthConfig: turn radius ego_speed/yaw_rate = "
-                             f"{self.ego_speed / abs(self.yaw_rate):.1f} m is below 60 m; the roadside "
-                             f"world would fold over. Lower yaw_rate or raise ego_speed.")
+        validate_sensors_and_motion(self, "KittiSynthConfig")
