@@ -65,13 +65,22 @@ def make_shards(args: argparse.Namespace) -> tuple[Path, Path]:
 def train_model(preset: str, train_ds: ShardDataset, args: argparse.Namespace) -> LCPSNet:
     """Adam, ``args.steps`` steps of ``args.batch_size`` frames, augmentation as in training (seeded)."""
     classes = train_ds.manifest.classes
-    cfg = dataclasses.replace(model_preset(preset), num_classes=len(classes["names"]),
+    base_cfg = model_preset(preset)
+    extra = {"pvp_layer_scale": args.pvp_layer_scale} if base_cfg.fusion == "pvp" else {}
+    if args.backbone_in_dim is not None:
+        extra["backbone_in_dim"] = args.backbone_in_dim
+    if args.backbone_channels is not None:
+        extra["backbone_channels"] = tuple(args.backbone_channels)
+    cfg = dataclasses.replace(base_cfg, num_classes=len(classes["names"]),
                               thing_classes=tuple(int(t) for t in classes["things"]),
-                              grid=dataclasses.replace(model_preset(preset).grid, shape=tuple(args.grid)))
+                              grid=dataclasses.replace(base_cfg.grid, shape=tuple(args.grid)), **extra)
     loss_cfg = LossConfig(ignore_index=int(classes["ignore_index"]))
     torch.manual_seed(args.seed)  # weight init: the same seed for both models
     net = LCPSNet(cfg, image_weights=args.image_weights if cfg.uses_images else None).train()
-    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
+    image = [p for n, p in net.named_parameters() if n.startswith("fusion.image_branch.")]
+    rest = [p for n, p in net.named_parameters() if not n.startswith("fusion.image_branch.")]
+    groups = [{"params": rest}] + ([{"params": image, "lr": args.lr * args.image_lr_scale}] if image else [])
+    optimizer = torch.optim.Adam(groups, lr=args.lr)
     order = torch.Generator().manual_seed(args.seed)
     tic = time.perf_counter()
     for step in range(1, args.steps + 1):
@@ -100,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),
                         help="grid replacing the preset's (the tiny 60x45x8 cells are coarser than many objects)")
+    parser.add_argument("--backbone-in-dim", type=int, default=None,
+                        help="width of the Linear + ReLU between the voxel features and the backbone (tiny: 8)")
+    parser.add_argument("--backbone-channels", type=int, nargs=5, default=None,
+                        help="the five Cylinder3D widths (tiny: 8 16 32 32 64)")
     parser.add_argument("--train-scenes", type=int, default=8)
     parser.add_argument("--val-scenes", type=int, default=2)
     parser.add_argument("--keyframes", type=int, default=6, help="keyframes per scene")
@@ -111,13 +124,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-compensation", action="store_true", help="prep without ACPA compensation")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch intra-op threads (1: a busy shared CPU stalls multi-threaded ops for seconds)")
+    parser.add_argument("--pvp-layer-scale", type=float, default=None,
+                        help="initial LayerScale of PVP's attention term (ModelConfig.pvp_layer_scale; none: paper)")
+    parser.add_argument("--image-lr-scale", type=float, default=1.0, help="image-branch learning rate / --lr")
+    parser.add_argument("--skip-baseline", action="store_true", help="train and evaluate the fused model only")
     parser.add_argument("--image-weights", type=Path, default=None, help="local torchvision resnet18 state dict")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
     train_dir, held_dir = make_shards(args)
     rows = []
-    for preset in (args.baseline, args.fused):
+    for preset in ((args.fused,) if args.skip_baseline else (args.baseline, args.fused)):
         images = model_preset(preset).uses_images
         train_ds = ShardDataset(train_dir, load_images=images, augment=AugmentConfig())
         held_ds = ShardDataset(held_dir, load_images=images)
@@ -125,15 +142,22 @@ def main(argv: list[str] | None = None) -> int:
               f"{args.batch_size} frames", flush=True)
         tic = time.perf_counter()
         net = train_model(preset, train_ds, args)
+        (args.work / "models").mkdir(exist_ok=True)
+        torch.save({"config": dataclasses.asdict(net.cfg), "state_dict": net.state_dict()},
+                   args.work / "models" / f"{preset}.pt")
         result = evaluate_dataset(net, held_ds, torch.device("cpu"), progress=False)
         rows.append((preset, result, time.perf_counter() - tic))
 
     print(f"\n{'model':<16} {'PQ':>6} {'PQ_th':>6} {'PQ_st':>6} {'mIoU':>6} " +
-          " ".join(f"{'PQ_' + t:>10}" for t in TWINS) + f" {'minutes':>8}")
+          " ".join(f"{'PQ_' + t:>10}" for t in TWINS) + " " + " ".join(f"{'IoU_' + t:>11}" for t in TWINS)
+          + f" {'minutes':>8}")
     for preset, res, seconds in rows:
-        twins = " ".join(f"{100 * res.per_class[t]['pq']:>10.1f}" for t in TWINS)
+        twins = " ".join(f"{100 * res.per_class[t]['pq']:>10.1f}" for t in TWINS) + " " + \
+            " ".join(f"{100 * res.per_class[t]['iou']:>11.1f}" for t in TWINS)
         print(f"{preset:<16} {100 * res.pq:>6.1f} {100 * res.pq_th:>6.1f} {100 * res.pq_st:>6.1f} "
               f"{100 * res.miou:>6.1f} {twins} {seconds / 60:>8.1f}")
+    if args.skip_baseline:
+        return 0
     (_, base, _), (_, fused, _) = rows
     gain = {t: fused.per_class[t]["pq"] - base.per_class[t]["pq"] for t in TWINS}
     print("colour-twin PQ gain (fused - baseline): " + ", ".join(f"{t} {100 * g:+.1f}" for t, g in gain.items()))

@@ -138,13 +138,18 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--sizes", type=int, nargs="+", default=[5000, 20000, 60000],
                         help="target numbers of fused voxels")
+    parser.add_argument("--chunk-pairs", type=int, default=None,
+                        help="PVP chunk size in pairs (default: the module's CPU default, 1024)")
+    parser.add_argument("--measure-official-up-to", type=int, default=None, metavar="U",
+                        help="also measure the official search + attention at every size <= U fused voxels "
+                             "(default: the smallest size only; 20000 takes some minutes and ~3 GiB)")
     parser.add_argument("--no-official", action="store_true", help="skip measuring the official search")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     gen = torch.Generator().manual_seed(0)
     torch.manual_seed(0)
-    pvp = PVP(dim=128, heads=2)
+    pvp = PVP(dim=128, heads=2) if args.chunk_pairs is None else PVP(dim=128, heads=2, chunk_pairs=args.chunk_pairs)
     mha = torch.nn.MultiheadAttention(128, 2, batch_first=True)
 
     rows = []
@@ -177,14 +182,16 @@ def main() -> None:
             "t_train": timed(fwd_bwd, args.repeats), "m_train": peak_bytes(fwd_bwd),
             "off_peak": official_peak, "off_total": 27 * 6 * v_fused**2,
         }
-        if not args.no_official and target == min(args.sizes):
+        limit = min(args.sizes) if args.measure_official_up_to is None else args.measure_official_up_to
+        if not args.no_official and target <= limit:
             feats = torch.randn(v_fused, 128, generator=gen, requires_grad=True)
             row["off_measured"] = peak_bytes(lambda: official_dense_search(fused))
             row["off_full"] = peak_bytes(lambda: official_attention(fused, feats, mha))
             row["t_off"] = timed(lambda: official_dense_search(fused), 1)
         rows.append(row)
 
-    print(f"PVP on CPU, {torch.get_num_threads()} thread(s), grid {GRID}, dim 128, 2 heads, float32")
+    print(f"PVP on CPU, {torch.get_num_threads()} thread(s), grid {GRID}, dim 128, 2 heads, float32, "
+          f"chunk_pairs {pvp.chunk_size(torch.device('cpu'))}")
     print("V = LiDAR (query) voxels, U = fused voxels, pairs = existing (query, fused neighbour) pairs")
     head = (f"{'V':>7} {'U':>7} {'pairs':>8} | {'search s':>8} {'search mem':>10} | {'fwd s':>6} "
             f"{'fwd mem':>9} | {'fwd+bwd s':>9} {'fwd+bwd mem':>11} | {'official peak':>13} "

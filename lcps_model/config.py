@@ -107,6 +107,10 @@ class ModelConfig:
         sara_use_gt_class: in training, pairs take the region of their point's label instead of
             the predicted pixel class (the paper allows both; default predicted).
         pvp_heads: attention heads of PVP (2 official); must divide ``voxel_feature_dim``.
+        pvp_layer_scale: None (paper: ``theta = Att + theta_p``) or the initial value of a learnt
+            per-channel scale on PVP's attention term (LayerScale, ``theta = gamma * Att +
+            theta_p``); a small value starts the fused model close to the LiDAR-only one, so
+            untrained image features do not swamp the LiDAR features.
     """
 
     grid: GridConfig = field(default_factory=GridConfig)
@@ -125,6 +129,7 @@ class ModelConfig:
     sara_tau: float = 0.7
     sara_use_gt_class: bool = False
     pvp_heads: int = 2
+    pvp_layer_scale: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("thing_classes", "point_mlp", "backbone_channels", "bev_head_channels"):
@@ -155,6 +160,8 @@ class ModelConfig:
         _check(self.pvp_heads >= 1 and self.voxel_feature_dim % self.pvp_heads == 0,
                f"ModelConfig.pvp_heads ({self.pvp_heads}) must be >= 1 and divide voxel_feature_dim "
                f"({self.voxel_feature_dim})")
+        _check(self.pvp_layer_scale is None or self.pvp_layer_scale > 0.0,
+               f"ModelConfig.pvp_layer_scale must be None or > 0; got {self.pvp_layer_scale!r}")
 
     @property
     def point_feature_dim(self) -> int:

@@ -19,7 +19,7 @@ Public API::
 
 from lcps_model.fusion.fused_pairs import CameraSlots, camera_slots, voxelize_pairs
 from lcps_model.fusion.neighbors import CENTER_SLOT, NUM_NEIGHBORS, neighbor_offsets, neighbor_table
-from lcps_model.fusion.pvp import PVP, pair_attention
+from lcps_model.fusion.pvp import PVP
 from lcps_model.fusion.simple_concat import SimpleConcat
 
 __all__ = [
@@ -31,6 +31,5 @@ __all__ = [
     "camera_slots",
     "neighbor_offsets",
     "neighbor_table",
-    "pair_attention",
     "voxelize_pairs",
 ]

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from lcps_model.fusion import PVP, pair_attention
+from lcps_model.fusion import PVP
 
 GRID = (6, 8, 4)
 
@@ -115,16 +115,50 @@ def test_gradients_reach_every_parameter_and_both_inputs():
     assert theta_p.grad.abs().sum() > 0 and theta_im.grad.abs().sum() > 0
 
 
-def test_pair_attention_gradcheck():
-    gen = torch.Generator().manual_seed(4)
-    q = torch.randn(5, 2, 3, generator=gen, dtype=torch.float64, requires_grad=True)
-    k = torch.randn(4, 2, 3, generator=gen, dtype=torch.float64, requires_grad=True)
-    v = torch.randn(4, 2, 3, generator=gen, dtype=torch.float64, requires_grad=True)
-    pair_q = torch.tensor([0, 0, 0, 1, 3, 3, 4, 4, 4, 4])  # query 2 has no key
-    pair_k = torch.tensor([0, 1, 3, 2, 0, 1, 0, 1, 2, 3])
-    assert torch.autograd.gradcheck(lambda a, b, c: pair_attention(a, b, c, pair_q, pair_k, 0.7, 3), (q, k, v))
-    out = pair_attention(q, k, v, pair_q, pair_k, 0.7, 3)
-    assert torch.equal(out[2], torch.zeros(2, 3, dtype=torch.float64))
+def test_gradcheck_inputs_and_parameters_with_layer_scale():
+    # The hand-written chunked backward against finite differences, for both inputs and every
+    # parameter (gamma included); chunk_pairs=5 splits the pairs over several chunks.
+    torch.manual_seed(3)
+    module = PVP(dim=4, heads=2, chunk_pairs=5, layer_scale=0.5).double()
+    theta_p, p_idx, theta_im, im_idx = make_case(9, n_p=14, n_im=12, dim=4)
+    names = [n for n, _ in module.named_parameters()]
+    params = tuple(p.detach().clone().requires_grad_(True) for _, p in module.named_parameters())
+
+    def run(tp, ti, *ps):
+        return torch.func.functional_call(module, dict(zip(names, ps)), (tp, p_idx, ti, im_idx, GRID))
+
+    inputs = (theta_p.requires_grad_(True), theta_im.requires_grad_(True)) + params
+    assert torch.autograd.gradcheck(run, inputs)
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 1000])
+def test_chunk_size_does_not_change_outputs_or_gradients(chunk):
+    torch.manual_seed(5)
+    ref = PVP(dim=8, heads=2, chunk_pairs=1 << 12).double()
+    module = PVP(dim=8, heads=2, chunk_pairs=chunk).double()
+    module.load_state_dict(ref.state_dict())
+    theta_p, p_idx, theta_im, im_idx = make_case(10)
+    grads = []
+    for m in (ref, module):
+        tp, ti = theta_p.clone().requires_grad_(True), theta_im.clone().requires_grad_(True)
+        out = m(tp, p_idx, ti, im_idx, GRID)
+        (out * torch.linspace(-1, 1, out.numel(), dtype=out.dtype).view_as(out)).sum().backward()
+        grads.append((out.detach(), tp.grad, ti.grad, [p.grad for p in m.parameters()]))
+    (o1, p1, i1, w1), (o2, p2, i2, w2) = grads
+    torch.testing.assert_close(o2, o1, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(p2, p1, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(i2, i1, rtol=1e-12, atol=1e-12)
+    for a, b in zip(w2, w1):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_layer_scale_scales_the_attention_term(module):
+    theta_p, p_idx, theta_im, im_idx = make_case(11)
+    scaled = PVP(dim=8, heads=2, chunk_pairs=7, layer_scale=0.25).double()
+    scaled.load_state_dict(module.state_dict(), strict=False)
+    full = module(theta_p, p_idx, theta_im, im_idx, GRID)
+    quarter = scaled(theta_p, p_idx, theta_im, im_idx, GRID)
+    torch.testing.assert_close(quarter - theta_p, 0.25 * (full - theta_p), rtol=1e-12, atol=1e-12)
 
 
 def test_batch_independence(module):

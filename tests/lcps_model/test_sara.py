@@ -100,6 +100,7 @@ def _random_batch(gen, cams_per_frame, c_n=8, h=5, w=7, pairs_per_slot=4):
 
 def test_matches_loop_reference_on_random_frames_with_different_camera_counts():
     gen = torch.Generator().manual_seed(0)
+    torch.manual_seed(0)  # Theta's init: the assertions below need a fixed classifier
     sara = SARA(feature_dim=8, num_classes=5, tau=0.7).double()
     fmap, slot_frame, pair_slot, pix = _random_batch(gen, [3, 1, 2])
     fmap[1] *= 0.05  # a weak image: its frame's gate keeps none of its pixels
