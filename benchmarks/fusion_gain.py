@@ -16,17 +16,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
+import json
 import sys
 import time
 from pathlib import Path
 
 import torch
 
-from lcps_model.config import model_preset
+from lcps_model.config import ModelConfig, model_preset
 from lcps_model.data import AugmentConfig, ShardDataset, collate_frames
 from lcps_model.evaluate import evaluate_dataset
 from lcps_model.losses import LossConfig
 from lcps_model.network import LCPSNet
+from lcps_model.train.schedule import step_decay
 from lcps_model.train.step import forward_loss
 
 TRAIN_SCENES = ("scene-0061", "scene-0553", "scene-0655", "scene-0757", "scene-0796", "scene-1077",
@@ -62,11 +65,12 @@ def make_shards(args: argparse.Namespace) -> tuple[Path, Path]:
     return folders[0], folders[1]
 
 
-def train_model(preset: str, train_ds: ShardDataset, args: argparse.Namespace) -> LCPSNet:
-    """Adam, ``args.steps`` steps of ``args.batch_size`` frames, augmentation as in training (seeded)."""
-    classes = train_ds.manifest.classes
+def model_config(preset: str, classes: dict, args: argparse.Namespace) -> ModelConfig:
+    """The preset with the shards' classes and the benchmark's grid / width / activation options."""
     base_cfg = model_preset(preset)
     extra = {"pvp_layer_scale": args.pvp_layer_scale} if base_cfg.fusion == "pvp" else {}
+    if args.compress_negative_slope:
+        extra["compress_negative_slope"] = args.compress_negative_slope
     if args.backbone_in_dim is not None:
         extra["backbone_in_dim"] = args.backbone_in_dim
     if args.backbone_channels is not None:
@@ -74,6 +78,20 @@ def train_model(preset: str, train_ds: ShardDataset, args: argparse.Namespace) -
     cfg = dataclasses.replace(base_cfg, num_classes=len(classes["names"]),
                               thing_classes=tuple(int(t) for t in classes["things"]),
                               grid=dataclasses.replace(base_cfg.grid, shape=tuple(args.grid)), **extra)
+    return cfg
+
+
+def cache_path(cfg: ModelConfig, args: argparse.Namespace) -> Path:
+    """--work/models/<fusion>-<hash>.pt, the hash over the model config and every training option."""
+    train = {k: str(getattr(args, k)) for k in ("steps", "batch_size", "lr", "decay_at", "seed", "image_lr_scale",
+                                                  "image_weights")}
+    key = hashlib.sha1(json.dumps([dataclasses.asdict(cfg), train], sort_keys=True).encode()).hexdigest()[:12]
+    return args.work / "models" / f"{cfg.fusion}-sara{int(cfg.sara)}-fog{int(cfg.use_fog)}-{key}.pt"
+
+
+def train_model(preset: str, cfg: ModelConfig, train_ds: ShardDataset, args: argparse.Namespace) -> LCPSNet:
+    """Adam, ``args.steps`` steps of ``args.batch_size`` frames, augmentation as in training (seeded)."""
+    classes = train_ds.manifest.classes
     loss_cfg = LossConfig(ignore_index=int(classes["ignore_index"]))
     torch.manual_seed(args.seed)  # weight init: the same seed for both models
     net = LCPSNet(cfg, image_weights=args.image_weights if cfg.uses_images else None).train()
@@ -81,6 +99,8 @@ def train_model(preset: str, train_ds: ShardDataset, args: argparse.Namespace) -
     rest = [p for n, p in net.named_parameters() if not n.startswith("fusion.image_branch.")]
     groups = [{"params": rest}] + ([{"params": image, "lr": args.lr * args.image_lr_scale}] if image else [])
     optimizer = torch.optim.Adam(groups, lr=args.lr)
+    # The paper's schedule scaled to the run: lr x 0.1 after 100 of 120 "epochs" (SPEC §6).
+    scheduler = step_decay(optimizer, args.steps, args.decay_at, 0.1)
     order = torch.Generator().manual_seed(args.seed)
     tic = time.perf_counter()
     for step in range(1, args.steps + 1):
@@ -91,6 +111,7 @@ def train_model(preset: str, train_ds: ShardDataset, args: argparse.Namespace) -
         optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
         optimizer.step()
+        scheduler.step()
         if step % args.every == 0 or step == args.steps:
             print(f"  {preset} step {step}/{args.steps} loss {float(terms.total.detach()):.3f} "
                   f"({(time.perf_counter() - tic) / step:.2f} s/step)", flush=True)
@@ -105,10 +126,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=700)
     parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--lr", type=float, default=0.004)
+    parser.add_argument("--decay-at", type=float, default=100 / 120,
+                        help="fraction of the steps after which lr drops 10x (the paper: 100 of 120 epochs; 1: never)")
     parser.add_argument("--every", type=int, default=25, help="print the loss every N steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),
                         help="grid replacing the preset's (the tiny 60x45x8 cells are coarser than many objects)")
+    parser.add_argument("--compress-negative-slope", type=float, default=0.0,
+                        help="LeakyReLU slope before the backbone (ModelConfig.compress_negative_slope; 0: ReLU)")
     parser.add_argument("--backbone-in-dim", type=int, default=None,
                         help="width of the Linear + ReLU between the voxel features and the backbone (tiny: 8)")
     parser.add_argument("--backbone-channels", type=int, nargs=5, default=None,
@@ -127,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pvp-layer-scale", type=float, default=None,
                         help="initial LayerScale of PVP's attention term (ModelConfig.pvp_layer_scale; none: paper)")
     parser.add_argument("--image-lr-scale", type=float, default=1.0, help="image-branch learning rate / --lr")
+    parser.add_argument("--retrain", action="store_true",
+                        help="train even when --work/models holds a model trained with the same options")
     parser.add_argument("--skip-baseline", action="store_true", help="train and evaluate the fused model only")
     parser.add_argument("--image-weights", type=Path, default=None, help="local torchvision resnet18 state dict")
     args = parser.parse_args(argv)
@@ -141,10 +168,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{preset}: train {len(train_ds)} frames, held out {len(held_ds)} frames; {args.steps} steps x "
               f"{args.batch_size} frames", flush=True)
         tic = time.perf_counter()
-        net = train_model(preset, train_ds, args)
-        (args.work / "models").mkdir(exist_ok=True)
-        torch.save({"config": dataclasses.asdict(net.cfg), "state_dict": net.state_dict()},
-                   args.work / "models" / f"{preset}.pt")
+        cfg = model_config(preset, train_ds.manifest.classes, args)
+        path = cache_path(cfg, args)
+        if path.is_file() and not args.retrain:
+            net = LCPSNet(cfg)
+            net.load_state_dict(torch.load(path, map_location="cpu")["state_dict"])
+            net.eval()
+            print(f"  {preset}: loaded the model trained earlier with the same options from {path} "
+                  "(--retrain to train again)", flush=True)
+        else:
+            net = train_model(preset, cfg, train_ds, args)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"config": dataclasses.asdict(cfg), "state_dict": net.state_dict()}, path)
         result = evaluate_dataset(net, held_ds, torch.device("cpu"), progress=False)
         rows.append((preset, result, time.perf_counter() - tic))
 

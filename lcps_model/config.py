@@ -107,6 +107,10 @@ class ModelConfig:
         sara_use_gt_class: in training, pairs take the region of their point's label instead of
             the predicted pixel class (the paper allows both; default predicted).
         pvp_heads: attention heads of PVP (2 official); must divide ``voxel_feature_dim``.
+        compress_negative_slope: activation of the Linear between the fused voxel features and
+            the backbone: 0 is the paper's ReLU, > 0 a LeakyReLU with that slope (it passes
+            gradient through negative units, so features the backbone does not use yet are not
+            cut off for good).
         pvp_layer_scale: None (paper: ``theta = Att + theta_p``) or the initial value of a learnt
             per-channel scale on PVP's attention term (LayerScale, ``theta = gamma * Att +
             theta_p``); a small value starts the fused model close to the LiDAR-only one, so
@@ -130,6 +134,7 @@ class ModelConfig:
     sara_use_gt_class: bool = False
     pvp_heads: int = 2
     pvp_layer_scale: float | None = None
+    compress_negative_slope: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("thing_classes", "point_mlp", "backbone_channels", "bev_head_channels"):
@@ -160,6 +165,8 @@ class ModelConfig:
         _check(self.pvp_heads >= 1 and self.voxel_feature_dim % self.pvp_heads == 0,
                f"ModelConfig.pvp_heads ({self.pvp_heads}) must be >= 1 and divide voxel_feature_dim "
                f"({self.voxel_feature_dim})")
+        _check(0.0 <= self.compress_negative_slope < 1.0,
+               f"ModelConfig.compress_negative_slope must lie in [0, 1); got {self.compress_negative_slope!r}")
         _check(self.pvp_layer_scale is None or self.pvp_layer_scale > 0.0,
                f"ModelConfig.pvp_layer_scale must be None or > 0; got {self.pvp_layer_scale!r}")
 

@@ -92,7 +92,9 @@ class LCPSNet(nn.Module):
                 raise ValueError(f"image weights {image_weights} given, but the model (fusion='none') has no image "
                                  "branch; drop --image-weights or pick a fused preset")
             load_resnet18_weights(self.fusion.image_branch, image_weights)
-        self.compress = nn.Sequential(nn.Linear(cfg.voxel_feature_dim, cfg.backbone_in_dim), nn.ReLU())
+        slope = cfg.compress_negative_slope
+        act = nn.ReLU() if slope == 0.0 else nn.LeakyReLU(slope)
+        self.compress = nn.Sequential(nn.Linear(cfg.voxel_feature_dim, cfg.backbone_in_dim), act)
         self.backbone = Cylinder3D(cfg.backbone_in_dim, cfg.backbone_channels, cfg.grid.shape)
         out_dim = self.backbone.out_channels
         self.semantic_head = SemanticHead(out_dim, cfg.num_classes)

@@ -55,6 +55,8 @@ def test_presets():
     (lambda: GridConfig(rho_range=(-1.0, 10.0)), ">= 0"),
     (lambda: ModelConfig(num_classes=5, thing_classes=(0, 1)), "thing_classes"),
     (lambda: ModelConfig(backbone_channels=(32, 64, 128)), "backbone_channels"),
+    (lambda: ModelConfig(compress_negative_slope=-0.1), "compress_negative_slope"),
+    (lambda: ModelConfig(fusion="pvp", pvp_layer_scale=0.0), "pvp_layer_scale"),
 ])
 def test_config_validation(make, match):
     with pytest.raises(ValueError, match=match):
@@ -158,3 +160,15 @@ def test_config_lists_become_tuples():
     cfg = ModelConfig(grid=grid, point_mlp=[8, 8], backbone_channels=[4, 4, 4, 4, 4], bev_head_channels=[4])
     assert grid.shape == (12, 9, 4) and cfg.backbone_channels == (4, 4, 4, 4, 4)
     hash(cfg)
+
+
+def test_compress_activation_follows_negative_slope():
+    relu = LCPSNet(model_preset("tiny"))
+    leaky = LCPSNet(dataclasses.replace(model_preset("tiny"), compress_negative_slope=0.1))
+    assert isinstance(relu.compress[1], torch.nn.ReLU)  # the paper's Linear + ReLU
+    assert isinstance(leaky.compress[1], torch.nn.LeakyReLU) and leaky.compress[1].negative_slope == 0.1
+    x = torch.tensor([[-1.0] * relu.cfg.voxel_feature_dim])
+    with torch.no_grad():
+        leaky.compress[0].weight.copy_(torch.eye(*leaky.compress[0].weight.shape))
+        leaky.compress[0].bias.zero_()
+        assert torch.allclose(leaky.compress(x), torch.full((1, leaky.cfg.backbone_in_dim), -0.1))
