@@ -6,10 +6,14 @@ of held-out scenes -> train the LiDAR-only preset and the fused preset with the 
 learning rate, seed and augmentation -> evaluate both on the held-out scenes -> print PQ, PQ_th,
 PQ_st, mIoU and the per-class PQ of the colour twins.
 
-    .venv/bin/python benchmarks/fusion_gain.py [--steps 700] [--train-scenes 8] [--keyframes 6] \\
+    .venv/bin/python benchmarks/fusion_gain.py [--steps 1400] [--train-scenes 8] [--keyframes 6] \\
         [--width 480 --height 270] [--n-twins 6] [--work /tmp/lcps_fusion_gain]
 
-Generated data and shards are cached in --work (delete it after changing the data options).
+Both models are the tiny preset on a 120x90x16 grid with a wider backbone (``--backbone-in-dim 32
+--backbone-channels 16 32 64 64 128``) and a LeakyReLU in front of it (``--compress-negative-slope
+0.1``); docs/fusion.md says why. Generated data and shards are cached in --work (delete it after
+changing the data options), and so are the trained models (``--work/models``, keyed by a hash of
+the model config and the training options; ``--retrain`` ignores them).
 """
 
 from __future__ import annotations
@@ -123,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_fusion_gain"))
     parser.add_argument("--baseline", default="tiny-baseline", help="LiDAR-only model preset")
     parser.add_argument("--fused", default="tiny-full", help="fused model preset")
-    parser.add_argument("--steps", type=int, default=700)
+    parser.add_argument("--steps", type=int, default=1400)
     parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--lr", type=float, default=0.004)
     parser.add_argument("--decay-at", type=float, default=100 / 120,
@@ -132,11 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),
                         help="grid replacing the preset's (the tiny 60x45x8 cells are coarser than many objects)")
-    parser.add_argument("--compress-negative-slope", type=float, default=0.0,
+    parser.add_argument("--compress-negative-slope", type=float, default=0.1,
                         help="LeakyReLU slope before the backbone (ModelConfig.compress_negative_slope; 0: ReLU)")
-    parser.add_argument("--backbone-in-dim", type=int, default=None,
+    parser.add_argument("--backbone-in-dim", type=int, default=32,
                         help="width of the Linear + ReLU between the voxel features and the backbone (tiny: 8)")
-    parser.add_argument("--backbone-channels", type=int, nargs=5, default=None,
+    parser.add_argument("--backbone-channels", type=int, nargs=5, default=[16, 32, 64, 64, 128],
                         help="the five Cylinder3D widths (tiny: 8 16 32 32 64)")
     parser.add_argument("--train-scenes", type=int, default=8)
     parser.add_argument("--val-scenes", type=int, default=2)
