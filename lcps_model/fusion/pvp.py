@@ -213,6 +213,12 @@ class PVP(nn.Module):
             self.v_proj.weight, self.v_proj.bias, self.out_proj.weight, self.out_proj.bias, self.gamma,
             self.heads, self.chunk_size(theta_p.device))
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Checkpoints from before k_proj lost its bias carry "k_proj.bias": it never changed the
+        # output (the softmax removes it), so it is dropped and those checkpoints still load.
+        state_dict.pop(prefix + "k_proj.bias", None)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def chunk_size(self, device: torch.device) -> int:
         """Pairs per chunk: ``chunk_pairs`` when given, else 1024 on the CPU and 65536 on a GPU."""
         if self.chunk_pairs is not None:

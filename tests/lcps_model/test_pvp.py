@@ -214,3 +214,12 @@ def test_bad_input_raises(module, kwargs, match):
 def test_bad_construction_raises():
     with pytest.raises(ValueError, match="divisible"):
         PVP(dim=10, heads=3)
+
+
+def test_state_dict_with_the_old_key_bias_loads_and_gives_the_same_output(module):
+    theta_p, p_idx, theta_im, im_idx = make_case(12)
+    old = dict(module.state_dict(), **{"k_proj.bias": torch.randn(8, dtype=torch.float64)})
+    other = PVP(dim=8, heads=2, chunk_pairs=7).double()
+    other.load_state_dict(old)  # strict: the old key is dropped, nothing else is missing
+    torch.testing.assert_close(other(theta_p, p_idx, theta_im, im_idx, GRID),
+                               module(theta_p, p_idx, theta_im, im_idx, GRID), rtol=0, atol=0)
