@@ -149,9 +149,10 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     gen = torch.Generator().manual_seed(0)
     torch.manual_seed(0)
-    pvp = PVP(dim=128, heads=2) if args.chunk_pairs is None else PVP(dim=128, heads=2, chunk_pairs=args.chunk_pairs)
+    pvp = PVP(dim=128, heads=2, chunk_pairs=args.chunk_pairs)
     mha = torch.nn.MultiheadAttention(128, 2, batch_first=True)
 
+    official_limit = min(args.sizes) if args.measure_official_up_to is None else args.measure_official_up_to
     rows = []
     for target in args.sizes:
         cells = lidar_like_cells(int(target / FUSED_FRACTION), gen)
@@ -182,8 +183,7 @@ def main() -> None:
             "t_train": timed(fwd_bwd, args.repeats), "m_train": peak_bytes(fwd_bwd),
             "off_peak": official_peak, "off_total": 27 * 6 * v_fused**2,
         }
-        limit = min(args.sizes) if args.measure_official_up_to is None else args.measure_official_up_to
-        if not args.no_official and target <= limit:
+        if not args.no_official and target <= official_limit:
             feats = torch.randn(v_fused, 128, generator=gen, requires_grad=True)
             row["off_measured"] = peak_bytes(lambda: official_dense_search(fused))
             row["off_full"] = peak_bytes(lambda: official_attention(fused, feats, mha))

@@ -60,7 +60,7 @@ class _ChunkState:
     """Forward quantities of one query chunk, recomputed in backward (nothing is kept between chunks)."""
 
     def __init__(self, x: Tensor, y: Tensor, pq: Tensor, num_q: int, wq: Tensor, bq: Tensor, wk: Tensor,
-                 wv: Tensor, bv: Tensor, wo: Tensor, bo: Tensor, heads: int, scale: float):
+                 wv: Tensor, bv: Tensor, heads: int, scale: float):
         c = x.shape[1]
         d = c // heads
         self.x, self.y, self.pq = x, y, pq
@@ -75,11 +75,16 @@ class _ChunkState:
         self.w = w.div_(denom[pq])  # (Ec, H) softmax weights
         self.s = y.new_zeros((num_q, heads, c)).index_add_(0, pq, self.w[:, :, None] * y[:, None, :])
         self.att = torch.einsum("qhc,hdc->qhd", self.s, wv.view(heads, d, c)) + bv.view(heads, d)
-        self.o = F.linear(self.att.reshape(num_q, c), wo, bo)  # (Q, C) before the layer scale
+
+    def output(self, wo: Tensor, bo: Tensor) -> Tensor:
+        """(Q, C) ``W_o att + b_o``, before the layer scale (backward needs it only for gamma)."""
+        return F.linear(self.att.reshape(self.att.shape[0], -1), wo, bo)
 
 
 class _PVPAttention(torch.autograd.Function):
-    """``out = theta_p; out[rows] += gamma * W_o MHA(...)`` over a sorted (query, key) pair list."""
+    """``out = theta_p; out[rows] += gamma * W_o MHA(...)`` over a sorted (query, key) pair list.
+
+    The chunk bounds are computed once in forward and reused by backward."""
 
     @staticmethod
     def forward(ctx, theta_p: Tensor, theta_im: Tensor, rows: Tensor, pair_q: Tensor, pair_k: Tensor,
@@ -87,13 +92,15 @@ class _PVPAttention(torch.autograd.Function):
                 gamma: Tensor | None, heads: int, chunk: int) -> Tensor:
         scale = 1.0 / math.sqrt(theta_p.shape[1] // heads)
         out = theta_p.clone()
+        bounds = _chunk_bounds(pair_q, rows.shape[0], chunk)
         with torch.no_grad():
-            for qa, qb, pa, pb in _chunk_bounds(pair_q, rows.shape[0], chunk):
+            for qa, qb, pa, pb in bounds:
                 st = _ChunkState(theta_p[rows[qa:qb]], theta_im[pair_k[pa:pb]], pair_q[pa:pb] - qa, qb - qa,
-                                 wq, bq, wk, wv, bv, wo, bo, heads, scale)
-                out.index_add_(0, rows[qa:qb], st.o if gamma is None else st.o * gamma)
+                                 wq, bq, wk, wv, bv, heads, scale)
+                o = st.output(wo, bo)
+                out.index_add_(0, rows[qa:qb], o if gamma is None else o * gamma)
         ctx.save_for_backward(theta_p, theta_im, rows, pair_q, pair_k, wq, bq, wk, wv, bv, wo, bo, gamma)
-        ctx.heads, ctx.chunk, ctx.scale = heads, chunk, scale
+        ctx.heads, ctx.bounds, ctx.scale = heads, bounds, scale
         return out
 
     @staticmethod
@@ -109,13 +116,13 @@ class _PVPAttention(torch.autograd.Function):
         grads = {name: torch.zeros_like(t) for name, t in
                  (("wq", wq), ("bq", bq), ("wk", wk), ("wv", wv), ("bv", bv), ("wo", wo), ("bo", bo))}
         d_gamma = None if gamma is None else torch.zeros_like(gamma)
-        for qa, qb, pa, pb in _chunk_bounds(pair_q, rows.shape[0], ctx.chunk):
+        for qa, qb, pa, pb in ctx.bounds:
             rows_c, keys_c = rows[qa:qb], pair_k[pa:pb]
             st = _ChunkState(theta_p[rows_c], theta_im[keys_c], pair_q[pa:pb] - qa, qb - qa,
-                             wq, bq, wk, wv, bv, wo, bo, heads, scale)
+                             wq, bq, wk, wv, bv, heads, scale)
             g = grad_out[rows_c]  # (Q, C)
             if gamma is not None:
-                d_gamma += (g * st.o).sum(0)
+                d_gamma += (g * st.output(wo, bo)).sum(0)
                 g = g * gamma
             att = st.att.reshape(-1, c)
             grads["wo"] += g.t() @ att
@@ -149,8 +156,9 @@ class PVP(nn.Module):
     ``d = dim // heads``, logits ``QK^T / sqrt(d)`` (the ``nn.MultiheadAttention`` convention).
     Projections: ``q_proj``, ``k_proj``, ``v_proj``, ``out_proj``, each ``nn.Linear(dim, dim)``
     with bias, except ``k_proj`` (a key bias only shifts each query's logits by a constant, which
-    the softmax removes; ``nn.MultiheadAttention``'s k bias gets an exactly zero gradient). A voxel without fused neighbours gets exactly ``theta_p`` (the output projection and
-    its bias are applied only to voxels that have at least one fused neighbour).
+    the softmax removes; ``nn.MultiheadAttention``'s k bias gets an exactly zero gradient). A voxel
+    without fused neighbours gets exactly ``theta_p`` (the output projection and its bias are
+    applied only to voxels that have at least one fused neighbour).
 
     ``layer_scale`` (None: off, the paper's form) adds a learnt (dim,) scale ``gamma`` initialised
     to that value: ``out = theta_p + gamma * W_o MHA(...)`` (LayerScale, Touvron et al. 2021).
