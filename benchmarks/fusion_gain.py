@@ -33,6 +33,7 @@ from lcps_model.data import AugmentConfig, ShardDataset, collate_frames
 from lcps_model.evaluate import evaluate_dataset
 from lcps_model.losses import LossConfig
 from lcps_model.network import LCPSNet
+from lcps_model.train.config import TrainConfig
 from lcps_model.train.schedule import step_decay
 from lcps_model.train.step import forward_loss
 
@@ -70,19 +71,14 @@ def make_shards(args: argparse.Namespace) -> tuple[Path, Path]:
 
 
 def model_config(preset: str, classes: dict, args: argparse.Namespace) -> ModelConfig:
-    """The preset with the shards' classes and the benchmark's grid / width / activation options."""
-    base_cfg = model_preset(preset)
-    extra = {"pvp_layer_scale": args.pvp_layer_scale} if base_cfg.fusion == "pvp" else {}
-    if args.compress_negative_slope:
-        extra["compress_negative_slope"] = args.compress_negative_slope
-    if args.backbone_in_dim is not None:
-        extra["backbone_in_dim"] = args.backbone_in_dim
-    if args.backbone_channels is not None:
-        extra["backbone_channels"] = tuple(args.backbone_channels)
-    cfg = dataclasses.replace(base_cfg, num_classes=len(classes["names"]),
-                              thing_classes=tuple(int(t) for t in classes["things"]),
-                              grid=dataclasses.replace(base_cfg.grid, shape=tuple(args.grid)), **extra)
-    return cfg
+    """The preset with the shards' classes (as lcps-train builds it) and the benchmark's grid, widths
+    and activation; LayerScale only where there is a PVP, so the baseline's cache key ignores it."""
+    cfg = TrainConfig(model=preset).model_config(classes)
+    extra = {"pvp_layer_scale": args.pvp_layer_scale} if cfg.fusion == "pvp" else {}
+    return dataclasses.replace(cfg, grid=dataclasses.replace(cfg.grid, shape=tuple(args.grid)),
+                               compress_negative_slope=args.compress_negative_slope,
+                               backbone_in_dim=args.backbone_in_dim,
+                               backbone_channels=tuple(args.backbone_channels), **extra)
 
 
 def cache_path(cfg: ModelConfig, args: argparse.Namespace) -> Path:
