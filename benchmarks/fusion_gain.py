@@ -36,6 +36,7 @@ from lcps_model.network import LCPSNet
 from lcps_model.train.config import TrainConfig
 from lcps_model.train.schedule import step_decay
 from lcps_model.train.step import forward_loss
+from lcps_model.train.warm_start import warm_start
 
 TRAIN_SCENES = ("scene-0061", "scene-0553", "scene-0655", "scene-0757", "scene-0796", "scene-1077",
                 "scene-1094", "scene-1100")
@@ -85,23 +86,34 @@ def cache_path(cfg: ModelConfig, args: argparse.Namespace) -> Path:
     """--work/models/<fusion>-<hash>.pt, the hash over the model config and every training option."""
     train = {k: str(getattr(args, k)) for k in ("steps", "batch_size", "lr", "decay_at", "seed", "image_lr_scale",
                                                   "image_weights")}
+    if args.init_steps:  # absent otherwise, so models cached before the option keep their names
+        train["init_steps"] = str(args.init_steps)
+        if args.init_seed:
+            train["init_seed"] = str(args.init_seed)
     key = hashlib.sha1(json.dumps([dataclasses.asdict(cfg), train], sort_keys=True).encode()).hexdigest()[:12]
     return args.work / "models" / f"{cfg.fusion}-sara{int(cfg.sara)}-fog{int(cfg.use_fog)}-{key}.pt"
 
 
-def train_model(preset: str, cfg: ModelConfig, train_ds: ShardDataset, args: argparse.Namespace) -> LCPSNet:
-    """Adam, ``args.steps`` steps of ``args.batch_size`` frames, augmentation as in training (seeded)."""
+def train_model(preset: str, cfg: ModelConfig, train_ds: ShardDataset, args: argparse.Namespace,
+                init: dict | None = None) -> LCPSNet:
+    """Adam, ``args.steps`` steps of ``args.batch_size`` frames, augmentation as in training (seeded).
+
+    ``init``: a state dict to warm-start from (``lcps_model.train.warm_start``); the frame order then
+    comes from another seed than the run that produced it, so the second stage sees new draws.
+    """
     classes = train_ds.manifest.classes
     loss_cfg = LossConfig(ignore_index=int(classes["ignore_index"]))
     torch.manual_seed(args.seed)  # weight init: the same seed for both models
     net = LCPSNet(cfg, image_weights=args.image_weights if cfg.uses_images else None).train()
+    if init is not None:
+        print("  " + warm_start(net, init, source="the stage-1 baseline").summary(), flush=True)
     image = [p for n, p in net.named_parameters() if n.startswith("fusion.image_branch.")]
     rest = [p for n, p in net.named_parameters() if not n.startswith("fusion.image_branch.")]
     groups = [{"params": rest}] + ([{"params": image, "lr": args.lr * args.image_lr_scale}] if image else [])
     optimizer = torch.optim.Adam(groups, lr=args.lr)
     # The paper's schedule scaled to the run: lr x 0.1 after 100 of 120 "epochs" (SPEC §6).
     scheduler = step_decay(optimizer, args.steps, args.decay_at, 0.1)
-    order = torch.Generator().manual_seed(args.seed)
+    order = torch.Generator().manual_seed(args.seed + (1_000_003 if init is not None else 0))
     tic = time.perf_counter()
     for step in range(1, args.steps + 1):
         frames = torch.randint(0, len(train_ds), (args.batch_size,), generator=order).tolist()
@@ -116,6 +128,26 @@ def train_model(preset: str, cfg: ModelConfig, train_ds: ShardDataset, args: arg
             print(f"  {preset} step {step}/{args.steps} loss {float(terms.total.detach()):.3f} "
                   f"({(time.perf_counter() - tic) / step:.2f} s/step)", flush=True)
     return net.eval()
+
+
+def trained(preset: str, train_dir: Path, args: argparse.Namespace, init: dict | None) -> LCPSNet:
+    """The preset trained with ``args`` (from ``init`` when given), from the model cache when it holds it."""
+    images = model_preset(preset).uses_images
+    train_ds = ShardDataset(train_dir, load_images=images, augment=AugmentConfig())
+    cfg = model_config(preset, train_ds.manifest.classes, args)
+    path = cache_path(cfg, args)
+    print(f"{preset}: train {len(train_ds)} frames; {args.steps} steps x {args.batch_size} frames"
+          + (f" after {args.init_steps} warm-start steps" if args.init_steps else ""), flush=True)
+    if path.is_file() and not args.retrain:
+        net = LCPSNet(cfg)
+        net.load_state_dict(torch.load(path, map_location="cpu")["state_dict"])
+        print(f"  {preset}: loaded the model trained earlier with the same options from {path} "
+              "(--retrain to train again)", flush=True)
+        return net.eval()
+    net = train_model(preset, cfg, train_ds, args, init)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"config": dataclasses.asdict(cfg), "state_dict": net.state_dict()}, path)
+    return net
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -155,31 +187,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--retrain", action="store_true",
                         help="train even when --work/models holds a model trained with the same options")
     parser.add_argument("--skip-baseline", action="store_true", help="train and evaluate the fused model only")
+    parser.add_argument("--init-seed", type=int, default=0,
+                        help="seed of the stage-1 baseline (--seed then seeds stage 2 only: the fresh modules' init, "
+                             "the frame order and the augmentation)")
+    parser.add_argument("--skip-fused", action="store_true", help="train and evaluate the baseline only")
+    parser.add_argument("--init-steps", type=int, default=0,
+                        help="warm start: train the baseline this many steps first (stage 1, cached), then train "
+                             "both models --steps more from its weights (the fused model's image branch, fused "
+                             "Linear and PVP start fresh)")
     parser.add_argument("--image-weights", type=Path, default=None, help="local torchvision resnet18 state dict")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
     train_dir, held_dir = make_shards(args)
     rows = []
-    for preset in ((args.fused,) if args.skip_baseline else (args.baseline, args.fused)):
-        images = model_preset(preset).uses_images
-        train_ds = ShardDataset(train_dir, load_images=images, augment=AugmentConfig())
-        held_ds = ShardDataset(held_dir, load_images=images)
-        print(f"{preset}: train {len(train_ds)} frames, held out {len(held_ds)} frames; {args.steps} steps x "
-              f"{args.batch_size} frames", flush=True)
+    init = None
+    if args.init_steps:
+        stage1 = argparse.Namespace(**{**vars(args), "steps": args.init_steps, "init_steps": 0, "seed": args.init_seed})
+        print(f"stage 1: {args.baseline} for {args.init_steps} steps; both models then start from it", flush=True)
+        init = trained(args.baseline, train_dir, stage1, None).state_dict()
+    presets = [p for p, skip in ((args.baseline, args.skip_baseline), (args.fused, args.skip_fused)) if not skip]
+    rows = []
+    for preset in presets:
         tic = time.perf_counter()
-        cfg = model_config(preset, train_ds.manifest.classes, args)
-        path = cache_path(cfg, args)
-        if path.is_file() and not args.retrain:
-            net = LCPSNet(cfg)
-            net.load_state_dict(torch.load(path, map_location="cpu")["state_dict"])
-            net.eval()
-            print(f"  {preset}: loaded the model trained earlier with the same options from {path} "
-                  "(--retrain to train again)", flush=True)
-        else:
-            net = train_model(preset, cfg, train_ds, args)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            torch.save({"config": dataclasses.asdict(cfg), "state_dict": net.state_dict()}, path)
+        net = trained(preset, train_dir, args, init)
+        held_ds = ShardDataset(held_dir, load_images=net.cfg.uses_images)
         result = evaluate_dataset(net, held_ds, torch.device("cpu"), progress=False)
         rows.append((preset, result, time.perf_counter() - tic))
 
@@ -191,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
             " ".join(f"{100 * res.per_class[t]['iou']:>11.1f}" for t in TWINS)
         print(f"{preset:<16} {100 * res.pq:>6.1f} {100 * res.pq_th:>6.1f} {100 * res.pq_st:>6.1f} "
               f"{100 * res.miou:>6.1f} {twins} {seconds / 60:>8.1f}")
-    if args.skip_baseline:
+    if len(rows) < 2:
         return 0
     (_, base, _), (_, fused, _) = rows
     gain = {t: fused.per_class[t]["pq"] - base.per_class[t]["pq"] for t in TWINS}

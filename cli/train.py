@@ -54,6 +54,9 @@ def train(
     fog: Optional[bool] = typer.Option(None, "--fog/--no-fog", help="override the preset's FOG head switch."),
     image_weights: Optional[Path] = typer.Option(None, "--image-weights", help="local torchvision resnet18 state dict "
                                                  "for the image branch (ImageNet init; never downloaded)."),
+    init_from: Optional[Path] = typer.Option(None, "--init-from", help="warm start: take every weight of the same name "
+                                             "and shape from this lcps-train checkpoint (e.g. a LiDAR-only run's "
+                                             "best.pt for a fused model); the rest starts fresh."),
     epochs: Optional[int] = typer.Option(None, min=1, help="epochs (paper: 120)."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1, help="total optimiser steps (instead of --epochs)."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1, help="frames per step per process."),
@@ -80,7 +83,8 @@ def train(
             changed = [name for name, v in (("--preset", preset), ("--epochs", epochs), ("--max-steps", max_steps),
                                             ("--batch-size", batch_size), ("--lr", lr), ("--seed", seed),
                                             ("--set", set_), ("--fusion", fusion), ("--sara/--no-sara", sara),
-                                            ("--fog/--no-fog", fog), ("--image-weights", image_weights))
+                                            ("--fog/--no-fog", fog), ("--image-weights", image_weights),
+                                            ("--init-from", init_from))
                        if v is not None and v != []]
             if changed:
                 raise ValueError(f"{changed} cannot be combined with --resume: the run continues with its own "
@@ -102,7 +106,8 @@ def train(
             model_preset(name)  # an unknown name fails here, before any data is read
             flags = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr": lr, "seed": seed,
                      "fusion": fusion, "sara": sara, "use_fog": fog,
-                     "image_weights": None if image_weights is None else str(image_weights)}
+                     "image_weights": None if image_weights is None else str(image_weights),
+                     "init_from": None if init_from is None else str(init_from)}
             cfg = dataclasses.replace(cfg, **{k: v for k, v in flags.items() if v is not None})
             if max_steps is None and epochs is not None:
                 cfg = dataclasses.replace(cfg, max_steps=None)

@@ -27,6 +27,10 @@ class TrainConfig:
         use_fog: override of the preset's ``ModelConfig.use_fog``, or None.
         image_weights: local torchvision ``resnet18`` state-dict file for the image branch's
             encoder (ImageNet initialisation), or None (random initialisation; never downloaded).
+        init_from: an ``lcps-train`` checkpoint whose weights initialise every tensor of the same
+            name and shape (``lcps_model.train.warm_start``), e.g. a LiDAR-only run for a fused
+            model: the LiDAR path starts trained, the image branch / fused Linear / PVP fresh. Only
+            the weights are used (not the optimiser or the step); None: no warm start.
         epochs: passes over the training shards; ignored when ``max_steps`` is set.
         max_steps: optimiser steps of the whole run, or None to use ``epochs``.
         batch_size: frames per step per process (paper: 2 per GPU).
@@ -56,6 +60,7 @@ class TrainConfig:
     sara: bool | None = None
     use_fog: bool | None = None
     image_weights: str | None = None
+    init_from: str | None = None
     epochs: int = 120
     max_steps: int | None = None
     batch_size: int = 2

@@ -33,6 +33,7 @@ from lcps_model.train.config import TrainConfig
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
 from lcps_model.train.schedule import step_decay
 from lcps_model.train.step import forward_loss
+from lcps_model.train.warm_start import warm_start_from_file
 from schemas.manifest import read_manifest
 
 
@@ -112,6 +113,7 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         net = LCPSNet(model_cfg, image_weights=cfg.image_weights)
+    warm = None if resume or cfg.init_from is None else warm_start_from_file(net, cfg.init_from)
     net = wrap_model(net.to(ctx.device), ctx, cfg.sync_bn)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sampler = FrameSampler(len(train_ds), ctx.world_size, ctx.rank, shuffle=True, seed=cfg.seed)
@@ -121,7 +123,9 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
 
     resolved = {"train": cfg.to_dict(), "model": dataclasses.asdict(model_cfg), "train_shards": str(train_folder),
                 "val_shards": None if val_folder is None else str(val_folder), "world_size": ctx.world_size,
-                "total_steps": total_steps, "steps_per_epoch": steps_per_epoch}
+                "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
+                "warm_start": None if warm is None else {"source": warm.source, "loaded": len(warm.loaded),
+                                                         "missing": list(warm.missing), "unused": list(warm.unused)}}
     step = epoch = step_in_epoch = 0
     best_pq: float | None = None
     if resume:
@@ -141,6 +145,8 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
             raise FileExistsError(f"{run_dir}: already holds a run (last.pt); pass --resume to continue it "
                                   f"or choose another --out folder.")
         (run_dir / "config.json").write_text(json.dumps(resolved, indent=2, sort_keys=True) + "\n")
+        if warm is not None and progress:
+            tqdm.write(warm.summary())
 
     def state() -> dict:
         return {"model": unwrap(net).state_dict(), "optimizer": optimizer.state_dict(),

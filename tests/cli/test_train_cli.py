@@ -49,3 +49,21 @@ def test_user_errors_are_one_line(tmp_path):
     unlabelled = write_tiny_shards(tmp_path / "u", num_frames=1, points_per_frame=100, labelled=False)
     no_labels = runner.invoke(app, [str(unlabelled), "--preset", "tiny", "--out", str(tmp_path / "r"), "--no-progress"])
     assert no_labels.exit_code == 1 and "no labels" in no_labels.output
+
+
+def test_init_from_warm_starts_and_is_refused_on_resume(tmp_path):
+    shards = write_tiny_shards(tmp_path / "s", num_frames=1, points_per_frame=80)
+    base = tmp_path / "base"
+    common = ["--max-steps", "1", "--batch-size", "1", "--no-progress"]
+    assert runner.invoke(app, [str(shards), "--out", str(base), "--preset", "tiny-baseline", *common]).exit_code == 0
+    fused = tmp_path / "fused"
+    result = runner.invoke(app, [str(shards), "--out", str(fused), "--preset", "tiny-full",
+                                 "--init-from", str(base / "last.pt"), *common])
+    assert result.exit_code == 0, result.output
+    config = json.loads((fused / "config.json").read_text())
+    assert config["train"]["init_from"] == str(base / "last.pt") and config["warm_start"]["loaded"] > 0
+    refused = runner.invoke(app, [str(shards), "--out", str(fused), "--resume", "--init-from", str(base / "last.pt")])
+    assert refused.exit_code == 1 and "--init-from" in refused.output
+    missing = runner.invoke(app, [str(shards), "--out", str(tmp_path / "x"), "--preset", "tiny-full",
+                                  "--init-from", str(tmp_path / "nope.pt"), *common])
+    assert missing.exit_code == 1 and "nope.pt" in missing.output
