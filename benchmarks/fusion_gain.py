@@ -71,6 +71,22 @@ def make_shards(args: argparse.Namespace) -> tuple[Path, Path]:
     return folders[0], folders[1]
 
 
+def twin_counts(folder: Path) -> str:
+    """'truck 12,345 points / 67 instances, trailer ...' over the frames of a shard folder (instances
+    counted per frame, as the evaluation sees them)."""
+    ds = ShardDataset(folder, load_images=False)
+    names = ds.manifest.classes["names"]
+    points = {t: 0 for t in TWINS}
+    instances = {t: 0 for t in TWINS}
+    for i in range(len(ds)):
+        sample = ds[i]
+        for t in TWINS:
+            mask = sample.sem == names.index(t)
+            points[t] += int(mask.sum())
+            instances[t] += int(torch.unique(sample.inst[mask]).numel())
+    return ", ".join(f"{t} {points[t]:,} points / {instances[t]} instances" for t in TWINS)
+
+
 def model_config(preset: str, classes: dict, args: argparse.Namespace) -> ModelConfig:
     """The preset with the shards' classes (as lcps-train builds it) and the benchmark's grid, widths
     and activation; LayerScale only where there is a PVP, so the baseline's cache key ignores it."""
@@ -190,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--init-seed", type=int, default=0,
                         help="seed of the stage-1 baseline (--seed then seeds stage 2 only: the fresh modules' init, "
                              "the frame order and the augmentation)")
+    parser.add_argument("--prep-only", action="store_true", help="generate and prep the data, print the twin counts")
     parser.add_argument("--skip-fused", action="store_true", help="train and evaluate the baseline only")
     parser.add_argument("--init-steps", type=int, default=0,
                         help="warm start: train the baseline this many steps first (stage 1, cached), then train "
@@ -200,6 +217,10 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
 
     train_dir, held_dir = make_shards(args)
+    for name, folder in (("training", train_dir), ("held-out", held_dir)):
+        print(f"{name} frames: {twin_counts(folder)}", flush=True)
+    if args.prep_only:
+        return 0
     rows = []
     init = None
     if args.init_steps:

@@ -28,7 +28,8 @@ class SynthConfig:
         intensity_noise: standard deviation of the intensity noise (same for every class).
         n_moving: moving thing objects per scene (cars in the lanes, walking pedestrians).
         n_far: thing objects placed 40-90 m from the ego path start.
-        n_twins: extra colour twins (truck / trailer, alternating) at 15-40 m, half of them moving.
+        n_twins: extra colour twins at 15-40 m: n_twins // 2 mirrored truck / trailer couples (same
+            road position, opposite sides, same motion), alternately moving and parked.
         jpeg_quality: cv2 JPEG quality of the written images.
         write_truth_images: also write per-keyframe camera object-id / depth images into synth_truth.
     """

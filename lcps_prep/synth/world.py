@@ -7,6 +7,7 @@ so their pose is a smooth function of time and LiDAR and camera see the same mot
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,6 +95,14 @@ class _Builder:
         yaw = float(self.path.heading(np.array([s]))[0]) + yaw_offset
         self.rows.append((kind, cls, half, (xy[0], xy[1], half[2]), yaw, speed != 0.0, s, d, speed, tint))
 
+    def twin_couple(self, s: float, d: float, yaw_offset: float = 0.0, speed: float = 0.0) -> None:
+        """One thing of each class of every colour-twin pair: at (s, d) and (s, -d), same heading
+        and motion; which class takes which side is a coin flip."""
+        for pair in C.COLOUR_TWINS:
+            first, second = pair if self.rng.uniform() < 0.5 else pair[::-1]
+            self.thing(first, s, d, yaw_offset, speed)
+            self.thing(second, s, -d, yaw_offset, speed)
+
     def thing(self, cls: int, s: float, d: float, yaw_offset: float = 0.0, speed: float = 0.0) -> None:
         twin = any(cls in pair for pair in C.COLOUR_TWINS)
         if cls in C.CYLINDER_SIZE:
@@ -111,9 +120,11 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
                 n_twins: int = 0) -> World:
     """A street scene around the ego path for a scene of ``duration`` seconds.
 
-    Parked colour twins alternate between the two classes of each pair, so every scene (training
-    or held out) holds both twins in about equal numbers (the random draws, hence the geometry,
-    are those of a plain uniform pick).
+    Colour twins come in mirrored couples: one of each class at the same road position s on
+    opposite sides of the road (d and -d) with the same motion, the class of each side a coin flip.
+    Both classes then have the same distances to the ego path, hence about the same number of LiDAR
+    points in every scene; single twins placed one by one gave 4:1 point ratios that a colour-blind
+    model turns into a class prior.
 
     Args:
         path: ego path.
@@ -121,8 +132,8 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
         n_moving: moving things (lane traffic, walking pedestrians).
         n_far: things 40-90 m ahead of / behind some ego position of the scene.
         rng: the scene's generator (the only randomness).
-        n_twins: extra colour twins at mid range (15-40 m from some ego position), alternating
-            classes, half of them driving in the lanes, half parked.
+        n_twins: extra colour twins at mid range (15-40 m from some ego position): n_twins // 2
+            mirrored couples, alternately driving in the lanes and parked.
     """
     b = _Builder(path, rng)
     length = path.speed * duration
@@ -142,15 +153,14 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
             s += rng.uniform(9, 20)
     near = (C.CAR, C.CAR, C.TRUCK, C.TRAILER, C.BUS, C.CONSTRUCTION, C.MOTORCYCLE, C.CAR, C.TRAILER, C.TRUCK)
     twins = tuple(c for pair in C.COLOUR_TWINS for c in pair)
-    n_twin = 0
     slots = np.arange(-30.0, min(length + 60.0, 240.0), 11.0)
     for i, s in enumerate(slots):  # parked vehicles at the road edges
         side = 1.0 if i % 2 else -1.0
         if rng.uniform() < 0.8:
             cls = near[int(rng.integers(len(near)))]
-            if cls in twins:  # which twin alternates, so both are equally frequent in every scene
-                cls, n_twin = twins[n_twin % len(twins)], n_twin + 1
-            b.thing(cls, s + rng.uniform(-1, 1), side * 5.4, yaw_offset=float(rng.choice([0.0, np.pi])))
+            # Same-side slots are 22 m apart, so the couple's mirror sits midway between two of them.
+            place = b.twin_couple if cls in twins else functools.partial(b.thing, cls)
+            place(s + rng.uniform(-1, 1), side * 5.4, yaw_offset=float(rng.choice([0.0, np.pi])))
     for s in np.arange(-20.0, min(length + 50.0, 200.0), 6.0):  # sidewalk and kerb furniture
         side = float(rng.choice([-1.0, 1.0]))
         cls = (C.PEDESTRIAN, C.BICYCLE, C.BARRIER, C.CONE)[int(rng.integers(4))]
@@ -165,17 +175,13 @@ def build_world(path: EgoPath, duration: float, n_moving: int, n_far: int, rng: 
             b.thing(C.CAR, rng.uniform(15, 80), -3.5, speed=-rng.uniform(6, 12))
         else:
             b.thing(C.PEDESTRIAN, rng.uniform(-10, 30), float(rng.choice([-8.6, 8.6])), speed=rng.uniform(1.0, 1.8))
-    for i in range(n_twins):  # colour twins at mid range, driving or parked
-        # i // 2 alternates the class over (driving, parked) couples: both twins drive and park
-        # equally often, so "in a lane" says nothing about which twin it is.
-        cls = twins[(n_twin + i // 2) % len(twins)]
+    for i in range(n_twins // 2):  # mirrored twin couples at mid range, driving or parked
         s_ref = rng.uniform(0, length) if length > 0 else 0.0
         s = s_ref + float(rng.choice([-1.0, 1.0])) * rng.uniform(15, 40)
         if i % 2:
-            b.thing(cls, s, float(rng.choice([-1.0, 1.0])) * 5.4, yaw_offset=float(rng.choice([0.0, np.pi])))
+            b.twin_couple(s, 5.4, yaw_offset=float(rng.choice([0.0, np.pi])))
         else:
-            lane = float(rng.choice([-1.0, 1.0]))
-            b.thing(cls, s, lane * 3.5, speed=lane * rng.uniform(4, 10))
+            b.twin_couple(s, 3.5, speed=float(rng.choice([-1.0, 1.0])) * rng.uniform(4, 10))
     far = (C.CAR, C.PEDESTRIAN, C.TRUCK, C.TRAILER, C.CONE, C.BARRIER)
     for i in range(n_far):  # far objects in the lanes / on the sidewalk
         s_ref = rng.uniform(0, length) if length > 0 else 0.0

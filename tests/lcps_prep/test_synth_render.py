@@ -50,7 +50,7 @@ def test_box_straddling_the_near_plane_gets_a_clipped_rectangle():
 
 def _street() -> tuple[World, EgoPath]:
     path = EgoPath((300.0, 400.0), 0.6, 9.0, 0.04)
-    return build_world(path, 1.0, 6, 6, np.random.default_rng(11)), path
+    return build_world(path, 1.0, 6, 6, np.random.default_rng(12)), path  # a draw with a primitive across the near plane
 
 
 @pytest.mark.parametrize("t", [0.0, 0.7])
