@@ -1,17 +1,23 @@
 """Does camera fusion help where only a camera can tell classes apart? Baseline vs fused LCPS, same budget.
 
 Chain: lcps_prep.synth (nuScenes format, several scenes; truck and trailer are colour twins: same
-shape, size and intensity, different colour, SPEC §13) -> lcps_prep prep of the training scenes and
-of held-out scenes -> train the LiDAR-only preset and the fused preset with the same steps, batch,
-learning rate, seed and augmentation -> evaluate both on the held-out scenes -> print PQ, PQ_th,
-PQ_st, mIoU and the per-class PQ of the colour twins.
+shape, size and intensity, different colour, placed as mirrored couples so that both get the same
+LiDAR point counts, SPEC §13) -> lcps_prep prep of the training scenes and of held-out scenes ->
+stage 1: the LiDAR-only preset, ``--init-steps`` steps -> stage 2: the LiDAR-only and the fused
+preset, both initialised from stage 1 (``lcps_model.train.warm_start``; the fused model's image
+branch, fused Linear, PVP and FOG start fresh), ``--steps`` more steps each with the same frames,
+augmentation and lr schedule -> evaluate both on the held-out scenes -> print PQ, PQ_th, PQ_st,
+mIoU and the per-class PQ and IoU of the colour twins.
 
-    .venv/bin/python benchmarks/fusion_gain.py [--steps 1400] [--train-scenes 8] [--keyframes 6] \\
-        [--width 480 --height 270] [--n-twins 6] [--work /tmp/lcps_fusion_gain]
+    .venv/bin/python benchmarks/fusion_gain.py [--init-steps 1400] [--steps 700] [--seed 0] \
+        [--train-scenes 8] [--keyframes 6] [--width 480 --height 270] [--n-twins 6] [--work DIR]
 
-Both models are the tiny preset on a 120x90x16 grid with a wider backbone (``--backbone-in-dim 32
---backbone-channels 16 32 64 64 128``) and a LeakyReLU in front of it (``--compress-negative-slope
-0.1``); docs/fusion.md says why. Generated data and shards are cached in --work (delete it after
+``--init-steps 0`` trains both models from scratch for ``--steps`` instead. ``--seed`` seeds stage 2
+(fresh modules, frame order, augmentation), ``--init-seed`` stage 1. Both models are the tiny preset
+on a 120x90x16 grid with a wider backbone (``--backbone-in-dim 32 --backbone-channels 16 32 64 64
+128``) and a LeakyReLU in front of it (``--compress-negative-slope 0.1``); PVP's attention term
+starts at LayerScale 1e-3 (``--pvp-layer-scale``), so the warm-started fused model starts as the
+baseline. docs/fusion.md says why. Generated data and shards are cached in --work (delete it after
 changing the data options), and so are the trained models (``--work/models``, keyed by a hash of
 the model config and the training options; ``--retrain`` ignores them).
 """
@@ -91,7 +97,7 @@ def model_config(preset: str, classes: dict, args: argparse.Namespace) -> ModelC
     """The preset with the shards' classes (as lcps-train builds it) and the benchmark's grid, widths
     and activation; LayerScale only where there is a PVP, so the baseline's cache key ignores it."""
     cfg = TrainConfig(model=preset).model_config(classes)
-    extra = {"pvp_layer_scale": args.pvp_layer_scale} if cfg.fusion == "pvp" else {}
+    extra = {"pvp_layer_scale": args.pvp_layer_scale or None} if cfg.fusion == "pvp" else {}
     return dataclasses.replace(cfg, grid=dataclasses.replace(cfg.grid, shape=tuple(args.grid)),
                                compress_negative_slope=args.compress_negative_slope,
                                backbone_in_dim=args.backbone_in_dim,
@@ -102,6 +108,8 @@ def cache_path(cfg: ModelConfig, args: argparse.Namespace) -> Path:
     """--work/models/<fusion>-<hash>.pt, the hash over the model config and every training option."""
     train = {k: str(getattr(args, k)) for k in ("steps", "batch_size", "lr", "decay_at", "seed", "image_lr_scale",
                                                   "image_weights")}
+    if (args.center_weight, args.offset_weight) != (100.0, 10.0):  # absent at the paper's weights (older caches)
+        train["loss"] = f"{args.center_weight},{args.offset_weight}"
     if args.init_steps:  # absent otherwise, so models cached before the option keep their names
         train["init_steps"] = str(args.init_steps)
         if args.init_seed:
@@ -118,7 +126,8 @@ def train_model(preset: str, cfg: ModelConfig, train_ds: ShardDataset, args: arg
     comes from another seed than the run that produced it, so the second stage sees new draws.
     """
     classes = train_ds.manifest.classes
-    loss_cfg = LossConfig(ignore_index=int(classes["ignore_index"]))
+    loss_cfg = LossConfig(ignore_index=int(classes["ignore_index"]), center_weight=args.center_weight,
+                          offset_weight=args.offset_weight)
     torch.manual_seed(args.seed)  # weight init: the same seed for both models
     net = LCPSNet(cfg, image_weights=args.image_weights if cfg.uses_images else None).train()
     if init is not None:
@@ -166,16 +175,21 @@ def trained(preset: str, train_dir: Path, args: argparse.Namespace, init: dict |
     return net
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The benchmark's options (also used by benchmarks/backbone_oracle.py to find the cached models)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_fusion_gain"))
     parser.add_argument("--baseline", default="tiny-baseline", help="LiDAR-only model preset")
     parser.add_argument("--fused", default="tiny-full", help="fused model preset")
-    parser.add_argument("--steps", type=int, default=1400)
+    parser.add_argument("--steps", type=int, default=700, help="training steps of each model (stage 2)")
     parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--lr", type=float, default=0.004)
     parser.add_argument("--decay-at", type=float, default=100 / 120,
                         help="fraction of the steps after which lr drops 10x (the paper: 100 of 120 epochs; 1: never)")
+    parser.add_argument("--center-weight", type=float, default=100.0,
+                        help="weight of the centre-heatmap MSE in the training loss (paper: 100; stage 2 only)")
+    parser.add_argument("--offset-weight", type=float, default=10.0,
+                        help="weight of the offset L1 in the training loss (paper: 10; stage 2 only)")
     parser.add_argument("--every", type=int, default=25, help="print the loss every N steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),
@@ -197,8 +211,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-compensation", action="store_true", help="prep without ACPA compensation")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch intra-op threads (1: a busy shared CPU stalls multi-threaded ops for seconds)")
-    parser.add_argument("--pvp-layer-scale", type=float, default=None,
-                        help="initial LayerScale of PVP's attention term (ModelConfig.pvp_layer_scale; none: paper)")
+    parser.add_argument("--pvp-layer-scale", type=float, default=1e-3,
+                        help="initial LayerScale of PVP's attention term (ModelConfig.pvp_layer_scale; 0: the "
+                             "paper's plain residual)")
     parser.add_argument("--image-lr-scale", type=float, default=1.0, help="image-branch learning rate / --lr")
     parser.add_argument("--retrain", action="store_true",
                         help="train even when --work/models holds a model trained with the same options")
@@ -208,12 +223,16 @@ def main(argv: list[str] | None = None) -> int:
                              "the frame order and the augmentation)")
     parser.add_argument("--prep-only", action="store_true", help="generate and prep the data, print the twin counts")
     parser.add_argument("--skip-fused", action="store_true", help="train and evaluate the baseline only")
-    parser.add_argument("--init-steps", type=int, default=0,
+    parser.add_argument("--init-steps", type=int, default=1400,
                         help="warm start: train the baseline this many steps first (stage 1, cached), then train "
                              "both models --steps more from its weights (the fused model's image branch, fused "
                              "Linear and PVP start fresh)")
     parser.add_argument("--image-weights", type=Path, default=None, help="local torchvision resnet18 state dict")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     torch.set_num_threads(args.threads)
 
     train_dir, held_dir = make_shards(args)
@@ -224,7 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     init = None
     if args.init_steps:
-        stage1 = argparse.Namespace(**{**vars(args), "steps": args.init_steps, "init_steps": 0, "seed": args.init_seed})
+        # Stage 1 always uses the paper's loss weights.
+        stage1 = argparse.Namespace(**{**vars(args), "steps": args.init_steps, "init_steps": 0, "seed": args.init_seed,
+                                       "center_weight": 100.0, "offset_weight": 10.0})
         print(f"stage 1: {args.baseline} for {args.init_steps} steps; both models then start from it", flush=True)
         init = trained(args.baseline, train_dir, stage1, None).state_dict()
     presets = [p for p, skip in ((args.baseline, args.skip_baseline), (args.fused, args.skip_fused)) if not skip]
