@@ -4,14 +4,15 @@ Diagnostic behind docs/fusion.md ("Why the colour was not learnt"): start from f
 stage-1 LiDAR-only model (or from scratch), add ``amplitude`` x (per-channel std) x (+1 on truck
 voxels, -1 on trailer voxels) to the backbone input (the output of the Linear + activation in front
 of the Cylinder3D U-Net), train ``--steps`` steps with the given centre / offset loss weights, and
-print how the colour twins' points are labelled on training and held-out frames. A perfect cue that
-the training does not pick up says the optimisation, not the camera path, is the obstacle.
+print the backbone gradient of each weighted loss term (before training) and how the colour twins'
+points are labelled on training and held-out frames. A perfect cue that the training does not pick
+up says that the optimisation, not the camera path, is the obstacle.
 
     .venv/bin/python benchmarks/backbone_oracle.py --work /tmp/lcps_fg_bal --steps 300 \\
         [--amplitude 1] [--center-weight 100 --offset-weight 10] [--from-scratch]
 
-Needs ``benchmarks/fusion_gain.py --work DIR --skip-fused --init-steps 0 --steps 1400`` (or any run
-with the default stage 1) to have cached the stage-1 model in DIR/models.
+Needs a ``benchmarks/fusion_gain.py --work DIR`` run with the default stage 1 (e.g. with
+``--skip-fused``) to have cached the stage-1 model in DIR/models.
 """
 
 from __future__ import annotations
@@ -74,6 +75,23 @@ def twin_confusion(net: OracleNet, folder: Path, frames: int) -> str:
             f"trailer -> truck {frac[1, 0]:.2f} / trailer {frac[1, 1]:.2f}")
 
 
+def term_gradient_norms(net: OracleNet, batches: list, cfg, loss_cfg: LossConfig) -> str:
+    """Norm of the backbone gradient of each weighted loss term, per batch: which term trains the backbone."""
+    params = [p for n, p in net.named_parameters() if n.startswith("backbone.")]
+    lines = []
+    for batch in batches:
+        net.labels = batch.sem_labels
+        terms, _ = forward_loss(net, batch, cfg, loss_cfg)
+        parts = {"semantic": terms.sem_ce + terms.sem_lovasz, "centre": loss_cfg.center_weight * terms.center,
+                 "offset": loss_cfg.offset_weight * terms.offset}
+        norms = {}
+        for name, term in parts.items():
+            grads = torch.autograd.grad(term, params, retain_graph=True, allow_unused=True)
+            norms[name] = float(torch.sqrt(sum((g ** 2).sum() for g in grads if g is not None)))
+        lines.append(", ".join(f"{k} {v:.2f}" for k, v in norms.items()))
+    return "; ".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", type=Path, required=True, help="fusion_gain --work folder (shards, cached models)")
@@ -86,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
 
-    gain_args = fusion_gain.parse_args(["--work", str(args.work), "--init-steps", "0", "--steps", "1400"])
+    # fusion_gain's stage 1: 1400 steps from scratch at the paper's loss weights.
+    gain_args = fusion_gain.parse_args(["--work", str(args.work), "--init-steps", "0", "--steps", "1400",
+                                        "--center-weight", "100", "--offset-weight", "10"])
     train_ds = ShardDataset(args.work / "shards_train", load_images=False, augment=AugmentConfig())
     classes = train_ds.manifest.classes
     cfg = fusion_gain.model_config(gain_args.baseline, classes, gain_args)
@@ -101,6 +121,10 @@ def main(argv: list[str] | None = None) -> int:
         net.load_state_dict(torch.load(path, map_location="cpu")["state_dict"])
     loss_cfg = LossConfig(ignore_index=int(classes["ignore_index"]), center_weight=args.center_weight,
                           offset_weight=args.offset_weight)
+    net.train()
+    probe = [collate_frames([train_ds[(2 * i, i)], train_ds[(2 * i + 1, i)]]) for i in range(3)]
+    print(f"backbone gradient norm per weighted loss term, 3 training batches: "
+          f"{term_gradient_norms(net, probe, cfg, loss_cfg)}", flush=True)
     optimizer = torch.optim.Adam(net.parameters(), lr=0.004)
     scheduler = step_decay(optimizer, args.steps, 100 / 120, 0.1)
     order = torch.Generator().manual_seed(args.seed)

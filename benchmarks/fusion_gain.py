@@ -13,13 +13,16 @@ mIoU and the per-class PQ and IoU of the colour twins.
         [--train-scenes 8] [--keyframes 6] [--width 480 --height 270] [--n-twins 6] [--work DIR]
 
 ``--init-steps 0`` trains both models from scratch for ``--steps`` instead. ``--seed`` seeds stage 2
-(fresh modules, frame order, augmentation), ``--init-seed`` stage 1. Both models are the tiny preset
-on a 120x90x16 grid with a wider backbone (``--backbone-in-dim 32 --backbone-channels 16 32 64 64
-128``) and a LeakyReLU in front of it (``--compress-negative-slope 0.1``); PVP's attention term
-starts at LayerScale 1e-3 (``--pvp-layer-scale``), so the warm-started fused model starts as the
-baseline. docs/fusion.md says why. Generated data and shards are cached in --work (delete it after
-changing the data options), and so are the trained models (``--work/models``, keyed by a hash of
-the model config and the training options; ``--retrain`` ignores them).
+(fresh modules, frame order, augmentation), ``--init-seed`` stage 1. Stage 1 uses the paper's loss
+weights; stage 2 (the whole run with ``--init-steps 0``) uses centre / offset weights 10 / 1 instead
+of 100 / 10 for both models: at this budget the offset term's gradient on the backbone is 10-18x the
+semantic one, and under it not even a perfect cue at the backbone input is learnt
+(``benchmarks/backbone_oracle.py``). Both models are the tiny preset on a 120x90x16 grid with a wider
+backbone (``--backbone-in-dim 32 --backbone-channels 16 32 64 64 128``) and a LeakyReLU in front of
+it (``--compress-negative-slope 0.1``); docs/fusion.md has the runs behind each choice. Generated
+data and shards are cached in --work (delete it after changing the data options), and so are the
+trained models (``--work/models``, keyed by a hash of the model config and the training options;
+``--retrain`` ignores them).
 """
 
 from __future__ import annotations
@@ -186,10 +189,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--lr", type=float, default=0.004)
     parser.add_argument("--decay-at", type=float, default=100 / 120,
                         help="fraction of the steps after which lr drops 10x (the paper: 100 of 120 epochs; 1: never)")
-    parser.add_argument("--center-weight", type=float, default=100.0,
-                        help="weight of the centre-heatmap MSE in the training loss (paper: 100; stage 2 only)")
-    parser.add_argument("--offset-weight", type=float, default=10.0,
-                        help="weight of the offset L1 in the training loss (paper: 10; stage 2 only)")
+    parser.add_argument("--center-weight", type=float, default=10.0,
+                        help="weight of the centre-heatmap MSE in stage 2 (paper: 100, which stage 1 uses); "
+                             "docs/fusion.md says why stage 2 uses 10")
+    parser.add_argument("--offset-weight", type=float, default=1.0,
+                        help="weight of the offset L1 in stage 2 (paper: 10, which stage 1 uses)")
     parser.add_argument("--every", type=int, default=25, help="print the loss every N steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),
@@ -211,9 +215,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--no-compensation", action="store_true", help="prep without ACPA compensation")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch intra-op threads (1: a busy shared CPU stalls multi-threaded ops for seconds)")
-    parser.add_argument("--pvp-layer-scale", type=float, default=1e-3,
-                        help="initial LayerScale of PVP's attention term (ModelConfig.pvp_layer_scale; 0: the "
-                             "paper's plain residual)")
+    parser.add_argument("--pvp-layer-scale", type=float, default=0.0,
+                        help="initial LayerScale of PVP's attention term (ModelConfig.pvp_layer_scale); 0: none, "
+                             "the paper's plain residual")
     parser.add_argument("--image-lr-scale", type=float, default=1.0, help="image-branch learning rate / --lr")
     parser.add_argument("--retrain", action="store_true",
                         help="train even when --work/models holds a model trained with the same options")
