@@ -15,7 +15,7 @@ mIoU and the per-class PQ and IoU of the colour twins.
 ``--init-steps 0`` trains both models from scratch for ``--steps`` instead. ``--seed`` seeds stage 2
 (fresh modules, frame order, augmentation), ``--init-seed`` stage 1. Stage 1 uses the paper's loss
 weights; stage 2 (the whole run with ``--init-steps 0``) uses centre / offset weights 10 / 1 instead
-of 100 / 10 for both models: at this budget the offset term's gradient on the backbone is 10-18x the
+of 100 / 10 for both models: at this budget the offset term's gradient on the backbone is 8-18x the
 semantic one, and under it not even a perfect cue at the backbone input is learnt
 (``benchmarks/backbone_oracle.py``). Both models are the tiny preset on a 120x90x16 grid with a wider
 backbone (``--backbone-in-dim 32 --backbone-channels 16 32 64 64 128``) and a LeakyReLU in front of
