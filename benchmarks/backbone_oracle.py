@@ -31,18 +31,24 @@ from lcps_model.data.collate import network_input  # noqa: E402
 from lcps_model.losses import LossConfig  # noqa: E402
 from lcps_model.network import LCPSNet  # noqa: E402
 from lcps_model.targets import voxel_labels  # noqa: E402
-from lcps_model.train.schedule import step_decay  # noqa: E402
 from lcps_model.train.step import forward_loss  # noqa: E402
 
 
 class OracleNet(LCPSNet):
-    """LCPSNet whose backbone input gets the twin oracle of the labels set before each call."""
+    """LCPSNet whose backbone input gets the twin oracle of the ``point_labels`` it is called with
+    (``forward_loss`` passes the batch's labels)."""
 
-    def __init__(self, cfg, amplitude: float, twins: tuple[int, int]):
+    def __init__(self, cfg, amplitude: float, twins: tuple[int, int], ignore_index: int):
         super().__init__(cfg)
-        self.amplitude, self.twins, self.labels = amplitude, twins, None
-        self._point_voxel = None
+        self.amplitude, self.twins, self.ignore_index = amplitude, twins, ignore_index
+        self._labels = self._point_voxel = None
         self.compress.register_forward_hook(self._add_oracle)
+
+    def forward(self, batch, point_labels=None):
+        if point_labels is None:
+            raise ValueError("OracleNet needs the point labels (its oracle is made of them)")
+        self._labels = point_labels
+        return super().forward(batch, point_labels)
 
     def voxelize(self, batch):
         voxels = super().voxelize(batch)
@@ -50,7 +56,8 @@ class OracleNet(LCPSNet):
         return voxels
 
     def _add_oracle(self, module, inputs, out):
-        labels = voxel_labels(self._point_voxel, self.labels, out.shape[0], self.cfg.num_classes)
+        labels = voxel_labels(self._point_voxel, self._labels, out.shape[0], self.cfg.num_classes,
+                              ignore_index=self.ignore_index)
         sign = (labels == self.twins[0]).float() - (labels == self.twins[1]).float()
         return out + self.amplitude * sign[:, None] * out.detach().std(0, keepdim=True)
 
@@ -63,8 +70,7 @@ def twin_confusion(net: OracleNet, folder: Path, frames: int) -> str:
     with torch.no_grad():
         for i in range(min(frames, len(ds))):
             batch = collate_frames([ds[i]])
-            net.labels = batch.sem_labels
-            pred = net(network_input(batch, False)).point_logits.argmax(1)
+            pred = net(network_input(batch, False), point_labels=batch.sem_labels).point_logits.argmax(1)
             for row, cls in enumerate(net.twins):
                 mask = batch.sem_labels == cls
                 totals[row] += mask.sum()
@@ -80,7 +86,6 @@ def term_gradient_norms(net: OracleNet, batches: list, cfg, loss_cfg: LossConfig
     params = [p for n, p in net.named_parameters() if n.startswith("backbone.")]
     lines = []
     for batch in batches:
-        net.labels = batch.sem_labels
         terms, _ = forward_loss(net, batch, cfg, loss_cfg)
         parts = {"semantic": terms.sem_ce + terms.sem_lovasz, "centre": loss_cfg.center_weight * terms.center,
                  "offset": loss_cfg.offset_weight * terms.offset}
@@ -112,34 +117,25 @@ def main(argv: list[str] | None = None) -> int:
     cfg = fusion_gain.model_config(gain_args.baseline, classes, gain_args)
     names = classes["names"]
     torch.manual_seed(args.seed)
-    net = OracleNet(cfg, args.amplitude, (names.index("truck"), names.index("trailer")))
+    ignore = int(classes["ignore_index"])
+    net = OracleNet(cfg, args.amplitude, (names.index("truck"), names.index("trailer")), ignore)
     if not args.from_scratch:
         path = fusion_gain.cache_path(cfg, gain_args)
         if not path.is_file():
             raise SystemExit(f"{path}: no cached stage-1 model; run benchmarks/fusion_gain.py --work {args.work} "
                              "--skip-fused first (or pass --from-scratch)")
         net.load_state_dict(torch.load(path, map_location="cpu")["state_dict"])
-    loss_cfg = LossConfig(ignore_index=int(classes["ignore_index"]), center_weight=args.center_weight,
+    loss_cfg = LossConfig(ignore_index=ignore, center_weight=args.center_weight,
                           offset_weight=args.offset_weight)
     net.train()
     probe = [collate_frames([train_ds[(2 * i, i)], train_ds[(2 * i + 1, i)]]) for i in range(3)]
     print(f"backbone gradient norm per weighted loss term, 3 training batches: "
           f"{term_gradient_norms(net, probe, cfg, loss_cfg)}", flush=True)
-    optimizer = torch.optim.Adam(net.parameters(), lr=0.004)
-    scheduler = step_decay(optimizer, args.steps, 100 / 120, 0.1)
-    order = torch.Generator().manual_seed(args.seed)
-    net.train()
-    for _ in range(args.steps):
-        frames = torch.randint(0, len(train_ds), (2,), generator=order).tolist()
-        seeds = torch.randint(0, 2**31 - 1, (2,), generator=order).tolist()
-        batch = collate_frames([train_ds[(f, s)] for f, s in zip(frames, seeds)])
-        net.labels = batch.sem_labels
-        terms, _ = forward_loss(net, batch, cfg, loss_cfg)
-        optimizer.zero_grad(set_to_none=True)
-        terms.total.backward()
-        optimizer.step()
-        scheduler.step()
-    net.eval()
+    # fusion_gain's training loop (Adam 0.004, batch 2, x0.1 after 100/120 of the steps) at these weights.
+    fit_args = fusion_gain.parse_args(["--work", str(args.work), "--steps", str(args.steps), "--every", "100",
+                                       "--center-weight", str(args.center_weight),
+                                       "--offset-weight", str(args.offset_weight)])
+    fusion_gain.fit(net, cfg, train_ds, fit_args, args.seed, "oracle")
     start = "scratch" if args.from_scratch else "stage-1 model"
     print(f"oracle {args.amplitude} std, {args.steps} steps from the {start}, centre/offset weights "
           f"{args.center_weight:g}/{args.offset_weight:g}")

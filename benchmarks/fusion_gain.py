@@ -123,25 +123,31 @@ def cache_path(cfg: ModelConfig, args: argparse.Namespace) -> Path:
 
 def train_model(preset: str, cfg: ModelConfig, train_ds: ShardDataset, args: argparse.Namespace,
                 init: dict | None = None) -> LCPSNet:
-    """Adam, ``args.steps`` steps of ``args.batch_size`` frames, augmentation as in training (seeded).
-
-    ``init``: a state dict to warm-start from (``lcps_model.train.warm_start``); the frame order then
-    comes from another seed than the run that produced it, so the second stage sees new draws.
-    """
-    classes = train_ds.manifest.classes
-    loss_cfg = LossConfig(ignore_index=int(classes["ignore_index"]), center_weight=args.center_weight,
-                          offset_weight=args.offset_weight)
+    """``preset`` built with weight seed ``args.seed`` (warm-started from ``init`` when given) and
+    trained by :func:`fit`; after a warm start the frame order comes from another seed than the run
+    that produced ``init``, so the second stage sees new draws."""
     torch.manual_seed(args.seed)  # weight init: the same seed for both models
     net = LCPSNet(cfg, image_weights=args.image_weights if cfg.uses_images else None).train()
     if init is not None:
         print("  " + warm_start(net, init, source="the stage-1 baseline").summary(), flush=True)
+    return fit(net, cfg, train_ds, args, args.seed + (1_000_003 if init is not None else 0), preset)
+
+
+def fit(net: LCPSNet, cfg: ModelConfig, train_ds: ShardDataset, args: argparse.Namespace, order_seed: int,
+        name: str) -> LCPSNet:
+    """Adam (image branch at ``lr * image_lr_scale``), ``args.steps`` steps of ``args.batch_size``
+    frames drawn with ``order_seed``, augmentation as in training, loss with ``args``' centre / offset
+    weights; returns ``net`` in eval mode."""
+    loss_cfg = LossConfig(ignore_index=int(train_ds.manifest.classes["ignore_index"]),
+                          center_weight=args.center_weight, offset_weight=args.offset_weight)
+    net.train()
     image = [p for n, p in net.named_parameters() if n.startswith("fusion.image_branch.")]
     rest = [p for n, p in net.named_parameters() if not n.startswith("fusion.image_branch.")]
     groups = [{"params": rest}] + ([{"params": image, "lr": args.lr * args.image_lr_scale}] if image else [])
     optimizer = torch.optim.Adam(groups, lr=args.lr)
     # The paper's schedule scaled to the run: lr x 0.1 after 100 of 120 "epochs" (SPEC §6).
     scheduler = step_decay(optimizer, args.steps, args.decay_at, 0.1)
-    order = torch.Generator().manual_seed(args.seed + (1_000_003 if init is not None else 0))
+    order = torch.Generator().manual_seed(order_seed)
     tic = time.perf_counter()
     for step in range(1, args.steps + 1):
         frames = torch.randint(0, len(train_ds), (args.batch_size,), generator=order).tolist()
@@ -153,7 +159,7 @@ def train_model(preset: str, cfg: ModelConfig, train_ds: ShardDataset, args: arg
         optimizer.step()
         scheduler.step()
         if step % args.every == 0 or step == args.steps:
-            print(f"  {preset} step {step}/{args.steps} loss {float(terms.total.detach()):.3f} "
+            print(f"  {name} step {step}/{args.steps} loss {float(terms.total.detach()):.3f} "
                   f"({(time.perf_counter() - tic) / step:.2f} s/step)", flush=True)
     return net.eval()
 
