@@ -13,11 +13,11 @@ mIoU and the per-class PQ and IoU of the colour twins.
         [--train-scenes 8] [--keyframes 6] [--width 480 --height 270] [--n-twins 6] [--work DIR]
 
 ``--init-steps 0`` trains both models from scratch for ``--steps`` instead. ``--seed`` seeds stage 2
-(fresh modules, frame order, augmentation), ``--init-seed`` stage 1. Stage 1 uses the paper's loss
-weights; stage 2 (the whole run with ``--init-steps 0``) uses centre / offset weights 10 / 1 instead
-of 100 / 10 for both models: at this budget the offset term's gradient on the backbone is 8-18x the
-semantic one, and under it not even a perfect cue at the backbone input is learnt
-(``benchmarks/backbone_oracle.py``). Both models are the tiny preset on a 120x90x16 grid with a wider
+(fresh modules, frame order, augmentation), ``--init-seed`` stage 1. Every stage uses the default
+loss, the official effective loss (``lcps_model.losses``, preset ``paper``); ``--center-weight`` /
+``--offset-weight`` change its centre / offset weights in stage 2 (the earlier network, with small
+BEV heads and the masked offset loss, needed 10 / 1 there; docs/fusion.md). Both models are the
+tiny preset on a 120x90x16 grid with a wider
 backbone (``--backbone-in-dim 32 --backbone-channels 16 32 64 64 128``) and a LeakyReLU in front of
 it (``--compress-negative-slope 0.1``); docs/fusion.md has the runs behind each choice. Generated
 data and shards are cached in --work (delete it after changing the data options), and so are the
@@ -195,11 +195,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--lr", type=float, default=0.004)
     parser.add_argument("--decay-at", type=float, default=100 / 120,
                         help="fraction of the steps after which lr drops 10x (the paper: 100 of 120 epochs; 1: never)")
-    parser.add_argument("--center-weight", type=float, default=10.0,
-                        help="weight of the centre-heatmap MSE in stage 2 (paper: 100, which stage 1 uses); "
-                             "docs/fusion.md says why stage 2 uses 10")
-    parser.add_argument("--offset-weight", type=float, default=1.0,
-                        help="weight of the offset L1 in stage 2 (paper: 10, which stage 1 uses)")
+    parser.add_argument("--center-weight", type=float, default=100.0,
+                        help="weight of the centre-heatmap MSE in stage 2 (paper: 100, which stage 1 always uses)")
+    parser.add_argument("--offset-weight", type=float, default=10.0,
+                        help="weight of the offset L1 in stage 2 (paper: 10, which stage 1 always uses)")
     parser.add_argument("--every", type=int, default=25, help="print the loss every N steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),

@@ -57,6 +57,8 @@ def train(
     init_from: Optional[Path] = typer.Option(None, "--init-from", help="warm start: take every weight of the same name "
                                              "and shape from this lcps-train checkpoint (e.g. a LiDAR-only run's "
                                              "best.pt for a fused model); the rest starts fresh."),
+    loss: Optional[str] = typer.Option(None, "--loss", help="loss preset: paper (default: the official effective "
+                                       "loss) | masked | occupied (docs/design.md, Losses)."),
     epochs: Optional[int] = typer.Option(None, min=1, help="epochs (paper: 120)."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1, help="total optimiser steps (instead of --epochs)."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1, help="frames per step per process."),
@@ -71,6 +73,7 @@ def train(
 ) -> None:
     """Train; writes config.json, metrics.jsonl, last.pt and best.pt (by validation PQ) into the run folder."""
     from lcps_model.config import model_preset
+    from lcps_model.losses import loss_preset
     from lcps_model.train import NonFiniteLossError, TrainConfig, apply_overrides, train as run_training, train_preset
     from schemas.manifest import read_manifest
 
@@ -84,7 +87,7 @@ def train(
                                             ("--batch-size", batch_size), ("--lr", lr), ("--seed", seed),
                                             ("--set", set_), ("--fusion", fusion), ("--sara/--no-sara", sara),
                                             ("--fog/--no-fog", fog), ("--image-weights", image_weights),
-                                            ("--init-from", init_from))
+                                            ("--init-from", init_from), ("--loss", loss))
                        if v is not None and v != []]
             if changed:
                 raise ValueError(f"{changed} cannot be combined with --resume: the run continues with its own "
@@ -109,6 +112,8 @@ def train(
                      "image_weights": None if image_weights is None else str(image_weights),
                      "init_from": None if init_from is None else str(init_from)}
             cfg = dataclasses.replace(cfg, **{k: v for k, v in flags.items() if v is not None})
+            if loss is not None:
+                cfg = dataclasses.replace(cfg, loss=loss_preset(loss))
             if max_steps is None and epochs is not None:
                 cfg = dataclasses.replace(cfg, max_steps=None)
             cfg = apply_overrides(cfg, list(set_ or []))

@@ -92,9 +92,22 @@ class ModelConfig:
         backbone_channels: (context, down1, down2, down3, down4) widths of the Cylinder3D U-Net;
             official Cylinder3D with init size 32 is (32, 64, 128, 256, 512). The backbone outputs
             ``2 * backbone_channels[1]`` channels per voxel (128 officially).
-        bev_head_channels: hidden widths of the 3x3 conv layers of each BEV head (center, offset,
-            FOG) before its final 1x1 conv.
-        use_fog: add the FOG head (class-agnostic foreground BEV logit, 1 channel).
+        bev_unet_channels: (inc, down1, down2, down3) widths of the centre head's BEV U-Net
+            (official ``BEV_Unet``: 128, 128, 256, 512); its decoder mirrors them (up2 -> down2,
+            up3 -> down1 widths).
+        bev_center_channels: width of the U-Net's last up block before the 1x1 centre conv
+            (official 32).
+        bev_compress_channels: output width of the offset / FOG heads' submanifold compression
+            on the pooled BEV (official 32).
+        bev_dropblock_prob: DropBlock drop probability after each U-Net up block in training
+            (official ``DropBlock2D(block_size=7, drop_prob=0.5)``); 0 disables it. Identity in eval.
+        bev_dropblock_size: DropBlock block size in cells (official 7).
+        image_input_size: (width, height) in pixels the camera images are resized to (bilinear)
+            before the image branch, or None to feed them as stored; SemanticKITTI's official
+            configuration stretches its 1241 x 376 images to 640 x 360. Pixel features are
+            sampled in normalised coordinates, so the alignment is unchanged.
+        use_fog: add the FOG head and its decoder (class-agnostic foreground: 2 logits per BEV
+            cell, argmax 0 = background).
         fusion: "none" (LiDAR only, no image branch), "sc" (ACPA pixel features concatenated to
             the point MLP features, SC) or "pvp" (fused pair features propagated to the cylinder
             voxels by PVP); see ``lcps_model.fusion.lcps_fusion``.
@@ -124,7 +137,12 @@ class ModelConfig:
     voxel_feature_dim: int = 128
     backbone_in_dim: int = 16
     backbone_channels: tuple[int, int, int, int, int] = (32, 64, 128, 256, 512)
-    bev_head_channels: tuple[int, ...] = (64,)
+    bev_unet_channels: tuple[int, int, int, int] = (128, 128, 256, 512)
+    bev_center_channels: int = 32
+    bev_compress_channels: int = 32
+    bev_dropblock_prob: float = 0.5
+    bev_dropblock_size: int = 7
+    image_input_size: tuple[int, int] | None = None
     use_fog: bool = False
     fusion: str = "none"
     sara: bool = False
@@ -137,8 +155,10 @@ class ModelConfig:
     compress_negative_slope: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("thing_classes", "point_mlp", "backbone_channels", "bev_head_channels"):
+        for name in ("thing_classes", "point_mlp", "backbone_channels", "bev_unet_channels"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
+        if self.image_input_size is not None:
+            object.__setattr__(self, "image_input_size", tuple(self.image_input_size))
         _check(isinstance(self.grid, GridConfig),
                f"ModelConfig.grid must be a GridConfig; got {type(self.grid).__name__}")
         _check(self.num_classes >= 2, f"ModelConfig.num_classes must be >= 2; got {self.num_classes}")
@@ -151,8 +171,18 @@ class ModelConfig:
         _check(self.voxel_feature_dim >= 1 and self.backbone_in_dim >= 1,
                "ModelConfig.voxel_feature_dim and backbone_in_dim must be >= 1; got "
                f"{self.voxel_feature_dim}, {self.backbone_in_dim}")
-        _check(all(c >= 1 for c in self.bev_head_channels),
-               f"ModelConfig.bev_head_channels must be positive widths; got {self.bev_head_channels}")
+        _check(len(self.bev_unet_channels) == 4 and all(c >= 1 for c in self.bev_unet_channels),
+               f"ModelConfig.bev_unet_channels must be 4 positive widths (inc, down1, down2, down3); got "
+               f"{self.bev_unet_channels}")
+        _check(self.bev_center_channels >= 1 and self.bev_compress_channels >= 1,
+               "ModelConfig.bev_center_channels and bev_compress_channels must be >= 1; got "
+               f"{self.bev_center_channels}, {self.bev_compress_channels}")
+        _check(0.0 <= self.bev_dropblock_prob < 1.0 and self.bev_dropblock_size >= 1,
+               f"ModelConfig.bev_dropblock_prob must lie in [0, 1) and bev_dropblock_size be >= 1; got "
+               f"{self.bev_dropblock_prob}, {self.bev_dropblock_size}")
+        _check(self.image_input_size is None
+               or (len(self.image_input_size) == 2 and all(isinstance(v, int) and v >= 2 for v in self.image_input_size)),
+               f"ModelConfig.image_input_size must be None or (width, height) >= 2 px; got {self.image_input_size!r}")
         _check(self.fusion in FUSION_MODES,
                f"ModelConfig.fusion must be one of {FUSION_MODES}; got {self.fusion!r}")
         _check(not self.sara or self.fusion != "none",
@@ -191,9 +221,10 @@ def _nuscenes() -> ModelConfig:
 
 
 def _semantickitti() -> ModelConfig:
-    # Official code's KITTI volume: rho [0, 50] m, z [-4, 2] m (the paper says 60 m).
-    grid = GridConfig(rho_range=(0.0, 50.0), z_range=(-4.0, 2.0))
-    return ModelConfig(grid=grid, num_classes=20, thing_classes=tuple(range(1, 9)))
+    # The official LCPS KITTI config: rho [0, 50] m (the paper says 60 m), z [-5, 3] m (not
+    # Cylinder3D's [-4, 2]), images stretched to 640 x 360 before the image branch.
+    grid = GridConfig(rho_range=(0.0, 50.0), z_range=(-5.0, 3.0))
+    return ModelConfig(grid=grid, num_classes=20, thing_classes=tuple(range(1, 9)), image_input_size=(640, 360))
 
 
 def _tiny() -> ModelConfig:
@@ -206,7 +237,9 @@ def _tiny() -> ModelConfig:
         voxel_feature_dim=32,
         backbone_in_dim=8,
         backbone_channels=(8, 16, 32, 32, 64),
-        bev_head_channels=(16,),
+        bev_unet_channels=(32, 32, 64, 128),
+        bev_center_channels=8,
+        bev_compress_channels=8,
         image_channels=32,
         image_stem_stride=2,
     )
@@ -244,8 +277,8 @@ def model_preset(name: str) -> ModelConfig:
 
     Args:
         name: a family, optionally with an ablation row: ``nuscenes`` (480x360x32, rho [0, 100] m,
-            z [-5, 3] m, 17 classes, things 1..10), ``semantickitti`` (rho [0, 50] m, z [-4, 2] m,
-            20 classes, things 1..8) or ``tiny`` (60x45x8, narrow layers, nuScenes classes; CPU
+            z [-5, 3] m, 17 classes, things 1..10), ``semantickitti`` (rho [0, 50] m, z [-5, 3] m,
+            20 classes, things 1..8, images fed at 640 x 360) or ``tiny`` (60x45x8, narrow layers, nuScenes classes; CPU
             tests and the demo), followed by ``-baseline``, ``-sc``, ``-pvp``, ``-sara-pvp`` or
             ``-full`` (:data:`ABLATION_ROWS`). ``nuscenes`` / ``semantickitti`` alone are the full
             model; ``tiny`` alone is ``tiny-baseline`` (LiDAR only).

@@ -15,7 +15,7 @@ from tqdm import tqdm
 
 from lcps_model.data.collate import Batch, collate_frames, network_input
 from lcps_model.metrics import PanopticEvaluator, PanopticResult
-from lcps_model.postprocess import panoptic_from_predictions
+from lcps_model.postprocess import fog_foreground, panoptic_from_predictions
 
 
 @dataclass(frozen=True)
@@ -26,7 +26,8 @@ class PostprocessConfig:
         threshold: centre heatmap threshold (exclusive).
         kernel: NMS window in cells (circular in phi).
         top_k: at most this many centres per frame.
-        fog_threshold: with a FOG head, BEV cells with sigmoid(fog) > this are foreground.
+        fog_threshold: with a FOG head, BEV cells whose foreground softmax probability exceeds this
+            are foreground (0.5: the official argmax).
     """
 
     threshold: float = 0.1
@@ -59,7 +60,7 @@ def predict_batch(net: nn.Module, batch: Batch, thing_classes: tuple[int, ...], 
     offsets = batch.offsets.tolist()
     for b in range(batch.batch_size):
         rows = slice(offsets[b], offsets[b + 1])
-        fg = None if out.fog is None else torch.sigmoid(out.fog[b, 0]) > post.fog_threshold
+        fg = None if out.fog is None else fog_foreground(out.fog[b], post.fog_threshold)
         psem, pinst = panoptic_from_predictions(
             sem[rows], out.point_grid_index[rows, :2], out.center[b, 0], out.offset[b], thing_classes,
             fg_mask_bev=fg, threshold=post.threshold, kernel=post.kernel, top_k=post.top_k,

@@ -10,8 +10,10 @@ Stages of ``forward`` (each a method, so variants can subclass and replace one):
 4. ``fuse``: (V, 128) voxel features for the backbone: the cylinder stream itself (baseline), PVP
    on it (fusion "pvp"), or the cylinder stream recomputed from SC-fused point features
    (fusion "sc").
-5. ``compress`` + ``backbone``: Linear 128 -> 16 + ReLU, Cylinder3D U-Net -> (V, 128).
-6. ``predict``: semantic logits per voxel (and per point), BEV center / offset (/ FOG).
+5. ``compress`` + ``backbone``: Linear 128 -> 16 + ReLU, Cylinder3D U-Net -> (V, 128) and the
+   trunk features the instance decoders start from.
+6. ``predict``: semantic logits per voxel (and per point); three instance decoders, each pooled
+   over z; BEV centre (U-Net), offset and FOG (2 logits) maps (``lcps_model.heads``).
 
 A fused model takes a :class:`CameraPointBatch`; the LiDAR-only one any :class:`PointBatch`.
 """
@@ -24,14 +26,14 @@ from typing import Optional
 
 from torch import Tensor, nn
 
-from lcps_model.backbone import Cylinder3D
+from lcps_model.backbone import Cylinder3D, TrunkFeatures
 from lcps_model.batch import CameraPointBatch, PointBatch
+from lcps_model.bev_unet import BevUNet
 from lcps_model.config import ModelConfig
 from lcps_model.fusion.lcps_fusion import LCPSFusion, PairFeatures
-from lcps_model.heads import BevHead, SemanticHead, bev_max_pool
+from lcps_model.heads import BevConvHead, InstanceDecoder, SemanticHead, bev_dense, column_max_pool
 from lcps_model.image import load_resnet18_weights
 from lcps_model.point_encoder import CylinderEncoder, EncodedPoints, scatter_max
-from lcps_model.sparse import SparseConvTensor
 from lcps_model.voxelize import CylinderVoxels, cylindrical_voxelize
 
 
@@ -45,9 +47,12 @@ class NetOutput:
         point_voxel: (N,) int64 voxel row of each input point.
         point_grid_index: (N, 3) int64 [r, p, z] cell of each input point.
         point_logits: (N, M) float32 logits of each point's voxel (``voxel_logits[point_voxel]``).
-        center: (B, 1, R, P) float32 center heatmap in (0, 1).
-        offset: (B, 2, R, P) float32 offset to the instance centre, in cells, channels (rho, phi).
-        fog: (B, 1, R, P) float32 foreground logits (before sigmoid), or None without FOG.
+        center: (B, 1, R, P) float32 centre heatmap regression (raw: no sigmoid, as the official
+            head; trained towards a Gaussian in [0, 1]).
+        offset: (B, 2, R, P) float32 offset to the instance centre, in cells, channels (rho, phi),
+            from the cell's centre (``lcps_model.targets``).
+        fog: (B, 2, R, P) float32 FOG logits (channel 0 background, 1 foreground), or None
+            without FOG.
         pair_point: (P',) int64 point row of each pair that reached the image branch (pairs whose
             camera image is present), or None for the LiDAR-only model.
         pair_logits: (P', M) float32 SARA pixel-classifier logits of those pairs (input of L_2D,
@@ -97,10 +102,15 @@ class LCPSNet(nn.Module):
         self.compress = nn.Sequential(nn.Linear(cfg.voxel_feature_dim, cfg.backbone_in_dim), act)
         self.backbone = Cylinder3D(cfg.backbone_in_dim, cfg.backbone_channels, cfg.grid.shape)
         out_dim = self.backbone.out_channels
+        c1, c2 = cfg.backbone_channels[1], cfg.backbone_channels[2]
         self.semantic_head = SemanticHead(out_dim, cfg.num_classes)
-        self.center_head = BevHead(out_dim, cfg.bev_head_channels, 1, sigmoid=True)
-        self.offset_head = BevHead(out_dim, cfg.bev_head_channels, 2)
-        self.fog_head = BevHead(out_dim, cfg.bev_head_channels, 1) if cfg.use_fog else None
+        self.center_decoder = InstanceDecoder(c2, c1)
+        self.center_head = BevUNet(out_dim, cfg.bev_unet_channels, cfg.bev_center_channels,
+                                   cfg.bev_dropblock_prob, cfg.bev_dropblock_size)
+        self.offset_decoder = InstanceDecoder(c2, c1)
+        self.offset_head = BevConvHead(out_dim, cfg.bev_compress_channels, 2, key="bev_compress_offset")
+        self.fog_decoder = InstanceDecoder(c2, c1) if cfg.use_fog else None
+        self.fog_head = BevConvHead(out_dim, cfg.bev_compress_channels, 2, key="bev_compress_fog") if cfg.use_fog else None
 
     def voxelize(self, batch: PointBatch) -> CylinderVoxels:
         """Stage 1: cylindrical cells and input features of ``batch`` (no parameters)."""
@@ -146,20 +156,24 @@ class LCPSNet(nn.Module):
         # SC: the cylinder stream (per-voxel max, Linear) rerun on the image-decorated point features.
         return self.encoder.voxel_proj(scatter_max(fused_points, voxels.point_voxel, voxels.num_voxels))
 
-    def predict(self, features: SparseConvTensor, voxels: CylinderVoxels, batch_size: int,
+    def predict(self, trunk: TrunkFeatures, voxels: CylinderVoxels, batch_size: int,
                 pairs: Optional[PairFeatures] = None) -> NetOutput:
-        """Stage 6: heads on the backbone output (V, C) at the voxel sites (pairs: passed through)."""
-        voxel_logits = self.semantic_head(features)
-        bev = bev_max_pool(features.features, voxels.voxel_indices, batch_size, self.cfg.grid.shape)
+        """Stage 6: heads on the backbone's trunk features at the voxel sites (pairs: passed through)."""
+        voxel_logits = self.semantic_head(trunk.semantic)
+        center = self.center_head(bev_dense(column_max_pool(self.center_decoder(trunk))))
+        offset = self.offset_head(column_max_pool(self.offset_decoder(trunk)))
+        fog = None
+        if self.fog_decoder is not None and self.fog_head is not None:
+            fog = self.fog_head(column_max_pool(self.fog_decoder(trunk)))
         return NetOutput(
             voxel_logits=voxel_logits,
             voxel_indices=voxels.voxel_indices,
             point_voxel=voxels.point_voxel,
             point_grid_index=voxels.grid_index,
             point_logits=voxel_logits[voxels.point_voxel],
-            center=self.center_head(bev),
-            offset=self.offset_head(bev),
-            fog=self.fog_head(bev) if self.fog_head is not None else None,
+            center=center,
+            offset=offset,
+            fog=fog,
             pair_point=None if pairs is None else pairs.slots.pair_point,
             pair_logits=None if pairs is None else pairs.pair_logits,
             dropped_pairs=0 if pairs is None else pairs.slots.dropped_pairs,
@@ -182,5 +196,5 @@ class LCPSNet(nn.Module):
         encoded = self.encode(voxels)
         pairs = self.align(batch, point_labels)
         voxel_features = self.fuse(encoded.voxel_features, encoded.point_features, batch, voxels, pairs)
-        features = self.backbone(self.compress(voxel_features), voxels.voxel_indices, batch.batch_size)
-        return self.predict(features, voxels, batch.batch_size, pairs)
+        trunk = self.backbone.forward_trunk(self.compress(voxel_features), voxels.voxel_indices, batch.batch_size)
+        return self.predict(trunk, voxels, batch.batch_size, pairs)

@@ -17,6 +17,21 @@ from lcps_model.targets import wrap_phi
 _GROUP_CHUNK = 65536
 
 
+def fog_foreground(fog_logits: Tensor, threshold: float = 0.5) -> Tensor:
+    """FOG foreground cells of one frame: softmax probability of class 1 above ``threshold``.
+
+    Args:
+        fog_logits: (2, R, P) float FOG logits (channel 0 background, 1 foreground).
+        threshold: probability threshold, exclusive; 0.5 is the official argmax (a tie is background).
+
+    Returns:
+        (R, P) bool.
+    """
+    if fog_logits.ndim != 3 or fog_logits.shape[0] != 2:
+        raise ValueError(f"fog_logits must be (2, R, P); got {tuple(fog_logits.shape)}")
+    return torch.softmax(fog_logits.float(), dim=0)[1] > threshold
+
+
 def find_centers(
     heatmap: Tensor, threshold: float = 0.1, kernel: int = 5, top_k: int = 100
 ) -> Tensor:
@@ -27,7 +42,7 @@ def find_centers(
     cell of the plateau. At most ``top_k`` centres are kept, the highest first.
 
     Args:
-        heatmap: (R, P) float centre heatmap of one frame, in target space ([0, 1]).
+        heatmap: (R, P) float centre heatmap of one frame (raw regression, target space).
         threshold: minimum score, exclusive.
         kernel: odd NMS window size in cells.
         top_k: maximum number of centres (exactly ``top_k``, not ``top_k - 1``).
@@ -118,7 +133,7 @@ def panoptic_from_predictions(
         heatmap: (R, P) float predicted centre heatmap (target space).
         offset: (2, R, P) float predicted offsets in cells (rho, phi).
         thing_classes: thing class ids.
-        fg_mask_bev: optional (R, P) bool FOG foreground (e.g. ``sigmoid(fog_logit) > 0.5``).
+        fg_mask_bev: optional (R, P) bool FOG foreground (:func:`fog_foreground`).
         threshold, kernel, top_k: see ``find_centers``.
         void_class: class given to thing points without an instance.
 

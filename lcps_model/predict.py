@@ -23,7 +23,7 @@ from lcps_model.data import ShardDataset, collate_frames
 from lcps_model.data.collate import Batch
 from lcps_model.data.collate import network_input as collate_network_input
 from lcps_model.evaluate import PostprocessConfig
-from lcps_model.postprocess import panoptic_from_predictions
+from lcps_model.postprocess import fog_foreground, panoptic_from_predictions
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,7 @@ def predict_batch(model: LoadedModel, batch: Batch) -> list[tuple[Tensor, Tensor
     results = []
     for b in range(batch.batch_size):
         rows = slice(offsets[b], offsets[b + 1])
-        fg = None if out.fog is None else torch.sigmoid(out.fog[b, 0]) > post.fog_threshold
+        fg = None if out.fog is None else fog_foreground(out.fog[b], post.fog_threshold)
         psem, pinst = panoptic_from_predictions(
             sem[rows], out.point_grid_index[rows, :2], out.center[b, 0], out.offset[b], model.things,
             fg_mask_bev=fg, threshold=post.threshold, kernel=post.kernel, top_k=post.top_k,

@@ -8,6 +8,8 @@ concatenation of its output with its input: 128 channels per voxel.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor, nn
 
@@ -16,6 +18,26 @@ from lcps_model.sparse import SparseConvTensor
 
 # Official: the two first downsamplings also halve z; the last two keep it.
 HEIGHT_POOLING = (True, True, False, False)
+
+
+@dataclass(frozen=True)
+class TrunkFeatures:
+    """What the heads read from the U-Net (official ``Asymm_3d_spconv`` names in brackets).
+
+    Attributes:
+        semantic: (V, 2 * c1) at the input sites: cat(ReconNet(up3), up3), the semantic head's
+            input [``up0e``].
+        up2: (V1, c2) output of the third up block, at the sites of the first downsampled level
+            [``up2e``]; every instance decoder starts from it.
+        skip: (V, c1) pre-pooling output of the first down block, at the input sites
+            [``down1b``]; the instance decoders' skip connection.
+
+    All three share one rulebook cache, so the instance decoders reuse the trunk's rulebooks.
+    """
+
+    semantic: SparseConvTensor
+    up2: SparseConvTensor
+    skip: SparseConvTensor
 
 
 class Cylinder3D(nn.Module):
@@ -46,6 +68,10 @@ class Cylinder3D(nn.Module):
         self.recon = ReconBlock(c1, c1, key="recon")
 
     def forward(self, voxel_features: Tensor, voxel_indices: Tensor, batch_size: int) -> SparseConvTensor:
+        """Run the U-Net; the semantic features only (see :meth:`forward_trunk`)."""
+        return self.forward_trunk(voxel_features, voxel_indices, batch_size).semantic
+
+    def forward_trunk(self, voxel_features: Tensor, voxel_indices: Tensor, batch_size: int) -> TrunkFeatures:
         """Run the U-Net.
 
         Args:
@@ -54,7 +80,8 @@ class Cylinder3D(nn.Module):
             batch_size: B.
 
         Returns:
-            SparseConvTensor on the input sites (same rows, same order) with (V, 2 * c1) features.
+            :class:`TrunkFeatures`; ``semantic`` and ``skip`` on the input sites (same rows, same
+            order) with (V, 2 * c1) and (V, c1) features.
         """
         x = SparseConvTensor(voxel_features, voxel_indices, self.spatial_shape, batch_size)
         x = self.context(x)
@@ -62,7 +89,11 @@ class Cylinder3D(nn.Module):
         for block in self.down:
             x, skip = block(x)
             skips.append(skip)
-        for block, skip in zip(self.up, reversed(skips)):
+        up2 = x
+        for level, (block, skip) in enumerate(zip(self.up, reversed(skips))):
             x = block(x, skip)
+            if level == 2:
+                up2 = x
         recon = self.recon(x)
-        return recon.replace_feature(torch.cat((recon.features, x.features), dim=1))
+        semantic = recon.replace_feature(torch.cat((recon.features, x.features), dim=1))
+        return TrunkFeatures(semantic=semantic, up2=up2, skip=skips[0])

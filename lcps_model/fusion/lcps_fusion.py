@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from lcps_model.batch import CameraPointBatch
@@ -71,6 +72,7 @@ class LCPSFusion(nn.Module):
             raise ValueError("LCPSFusion needs ModelConfig.fusion 'sc' or 'pvp'; got 'none' (LiDAR only)")
         self.mode = cfg.fusion
         self.grid_shape = cfg.grid.shape
+        self.image_input_size = cfg.image_input_size
         c = cfg.image_channels
         self.image_branch = SwiftNetResNet18(out_channels=c, spp_channels=c, stem_stride=cfg.image_stem_stride)
         self.sara = SARA(c, cfg.num_classes, cfg.sara_tau, use_gt_class=cfg.sara_use_gt_class) if cfg.sara else None
@@ -101,6 +103,12 @@ class LCPSFusion(nn.Module):
             logits = None if self.sara is None else self.sara.classifier(pixel)
             return PairFeatures(slots=slots, pixel=pixel, region=region, pair_logits=logits)
         images = normalize_images(slot_images(batch, slots), layout="NCHW", channel_order="RGB")
+        if self.image_input_size is not None and tuple(images.shape[-2:]) != self.image_input_size[::-1]:
+            # Official KITTI: the image is stretched (PIL bilinear, antialiased when shrinking) to a
+            # fixed size. Pixel features are sampled in coordinates normalised by the original image
+            # size, so the stretch does not move any pair.
+            width, height = self.image_input_size
+            images = F.interpolate(images, size=(height, width), mode="bilinear", align_corners=False, antialias=True)
         maps = self.image_branch(images)  # (S, C, h', w')
         pixel = sample_pixel_features(maps, slots.pair_slot, slots.pair_uv, slots.slot_size)  # (P', C)
         if self.sara is None:

@@ -1,4 +1,4 @@
-"""Training losses: Lovasz-softmax and the LCPS panoptic loss (SPEC §6)."""
+"""Training losses: Lovasz-softmax and the LCPS panoptic loss (docs/design.md, "Losses")."""
 
 from lcps_model.losses.lovasz import lovasz_grad, lovasz_softmax
 from lcps_model.losses.panoptic_loss import (
@@ -6,8 +6,9 @@ from lcps_model.losses.panoptic_loss import (
     LossConfig,
     LossTerms,
     PanopticLoss,
+    loss_preset,
     panoptic_loss,
 )
 
-__all__ = ["LOSS_PRESETS", "LossConfig", "LossTerms", "PanopticLoss", "lovasz_grad",
+__all__ = ["LOSS_PRESETS", "LossConfig", "LossTerms", "PanopticLoss", "loss_preset", "lovasz_grad",
            "lovasz_softmax", "panoptic_loss"]

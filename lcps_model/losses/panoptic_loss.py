@@ -1,18 +1,23 @@
-"""The LCPS training loss with explicit, configurable masking (SPEC §6, §11.4, §11.5).
+"""The LCPS training loss (docs/design.md, "Losses"): the official effective loss by default.
 
-L = sem_w (CE + Lovasz) + center_w MSE(center) + offset_w L1(offset) + fog_w BCE(FOG)
-    + pixel_w CE_2D, defaults 1, 100, 10, 1, 1.
+L = sem_w (CE + Lovasz) + center_w MSE(center) + offset_w L1(offset) + fog_w CE(FOG) + pixel_w CE_2D.
 
-Masking defaults (the official code intends masks but they have no effect, SPEC §11.5):
+The default (``paper``, :data:`LOSS_PRESETS`) is what the official code computes, and so what the
+paper's weights were tuned on and its numbers came from. The official code builds masks for the
+centre and offset terms, but multiplies them into already-reduced means, so they cancel:
 
-* center: MSE over all BEV cells (``center_mask="all"``), as in Panoptic-PolarNet, so empty
-  cells learn a zero heatmap; ``"occupied"`` averages over cells holding points only.
-* offset: per-cell L1 norm ``|d_rho| + |d_phi|`` averaged over cells holding points of a thing
-  instance (``offset_mask="thing_cells"``); ``"all"`` averages over every cell (target 0 off
-  instances).
-* FOG: BCE-with-logits over all cells (``fog_mask="all"``) or occupied cells only.
+* centre: 100 x MSE averaged over **all** B*R*P cells (``center_mask="all"``);
+* offset: 10 x L1 averaged over **all** 2*B*R*P elements (``offset_mask="all"``; cells off an
+  instance have target 0);
+* FOG: 10 x the 2-class cross-entropy averaged over **occupied** cells (``fog_mask="occupied"``;
+  the official hard-codes the 10);
+* semantics: CE + Lovasz-softmax over labelled voxels (weight 1); L_2D: CE of the pixel
+  classifier's logits (weight 1; the official applies CE to softmax outputs, a defect).
 
-Masked cells contribute neither value nor gradient; an empty mask gives an exact zero.
+Named alternatives: ``masked`` (the masks the official code intends: offset L1 per cell, |d_rho| +
+|d_phi|, averaged over the cells of thing instances; FOG over all cells, weight 1) and ``occupied``
+(centre and FOG over occupied cells only). Masked cells contribute neither value nor gradient; an
+empty mask gives an exact zero.
 """
 
 from __future__ import annotations
@@ -35,16 +40,16 @@ class LossConfig:
     sem_weight: float = 1.0
     center_weight: float = 100.0
     offset_weight: float = 10.0
-    fog_weight: float = 1.0
+    fog_weight: float = 10.0
     pixel_weight: float = 1.0
     ignore_index: int = 0
     center_mask: Literal["all", "occupied"] = "all"
-    offset_mask: Literal["thing_cells", "all"] = "thing_cells"
-    fog_mask: Literal["all", "occupied"] = "all"
+    offset_mask: Literal["all", "thing_cells"] = "all"
+    fog_mask: Literal["occupied", "all"] = "occupied"
 
     def __post_init__(self) -> None:
-        allowed = {"center_mask": ("all", "occupied"), "offset_mask": ("thing_cells", "all"),
-                   "fog_mask": ("all", "occupied")}
+        allowed = {"center_mask": ("all", "occupied"), "offset_mask": ("all", "thing_cells"),
+                   "fog_mask": ("occupied", "all")}
         for name, options in allowed.items():
             if getattr(self, name) not in options:
                 raise ValueError(f"LossConfig.{name}={getattr(self, name)!r}; expected one of "
@@ -56,10 +61,23 @@ class LossConfig:
 
 LOSS_PRESETS: dict[str, LossConfig] = {
     "paper": LossConfig(),
-    "occupied": LossConfig(center_mask="occupied", fog_mask="occupied"),
+    "masked": LossConfig(offset_mask="thing_cells", fog_mask="all", fog_weight=1.0),
+    "occupied": LossConfig(center_mask="occupied", offset_mask="thing_cells", fog_mask="occupied", fog_weight=1.0),
 }
-"""Named loss configurations: ``paper`` (SPEC §6 weights, documented default masks) and
-``occupied`` (center and FOG supervised on cells holding points only)."""
+"""Named loss configurations (module docstring): ``paper`` (the official effective loss, the
+default), ``masked`` (the official code's intended masks) and ``occupied`` (centre and FOG on
+cells holding points only)."""
+
+
+def loss_preset(name: str) -> LossConfig:
+    """The named :data:`LOSS_PRESETS` entry.
+
+    Raises:
+        ValueError: unknown name, listing the valid ones.
+    """
+    if name not in LOSS_PRESETS:
+        raise ValueError(f"unknown loss preset {name!r}; valid: {', '.join(LOSS_PRESETS)}")
+    return LOSS_PRESETS[name]
 
 
 @dataclass(frozen=True)
@@ -119,10 +137,10 @@ def panoptic_loss(
     Args:
         sem_logits: (V, M) float semantic logits of the sparse voxels.
         sem_labels: (V,) int64 voxel labels (``targets.voxel_labels``).
-        center_pred: (B, 1, R, P) float predicted heatmap in target space (e.g. after sigmoid).
+        center_pred: (B, 1, R, P) float predicted heatmap (raw regression, target space).
         offset_pred: (B, 2, R, P) float predicted offsets in cells (rho, phi).
         targets: ``BevTargets`` of the batch (same B, R, P).
-        fog_logits: optional (B, 1, R, P) float FOG logits (before sigmoid).
+        fog_logits: optional (B, 2, R, P) float FOG logits (channel 1 = foreground).
         pixel_logits: optional (Q, M) float pixel-classifier logits at projected pixels (L_2D;
             logits, not probabilities, SPEC §11.4).
         pixel_labels: (Q,) int64 labels of those pixels; required with ``pixel_logits``.
@@ -145,18 +163,19 @@ def panoptic_loss(
     center_mask = targets.occupied if config.center_mask == "occupied" else None
     center = _masked_mean((center_pred - targets.center) ** 2, center_mask)
 
-    offset_mask = targets.offset_mask if config.offset_mask == "thing_cells" else None
-    offset_l1 = (offset_pred - targets.offset).abs().sum(dim=1, keepdim=True)
-    offset = _masked_mean(offset_l1, offset_mask)
+    if config.offset_mask == "thing_cells":
+        offset = _masked_mean((offset_pred - targets.offset).abs().sum(dim=1, keepdim=True), targets.offset_mask)
+    else:
+        offset = (offset_pred - targets.offset).abs().mean()  # over all 2*B*R*P elements
 
     total = (config.sem_weight * (sem_ce + sem_lovasz) + config.center_weight * center
              + config.offset_weight * offset)
 
     fog = None
     if fog_logits is not None:
-        _check_map("fog_logits", fog_logits, (b, 1, r, p))
-        bce = F.binary_cross_entropy_with_logits(fog_logits, targets.foreground, reduction="none")
-        fog = _masked_mean(bce, targets.occupied if config.fog_mask == "occupied" else None)
+        _check_map("fog_logits", fog_logits, (b, 2, r, p))
+        ce = F.cross_entropy(fog_logits, targets.foreground[:, 0].long(), reduction="none")[:, None]  # (B, 1, R, P)
+        fog = _masked_mean(ce, targets.occupied if config.fog_mask == "occupied" else None)
         total = total + config.fog_weight * fog
 
     pixel = None

@@ -19,7 +19,9 @@ from torch import nn
 from lcps_model.config import GridConfig, ModelConfig
 from lcps_model.network import LCPSNet
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
+"""2: the official instance side (three decoders, BEV U-Net centre, 2-class FOG). Format 1 had
+3x3 conv stacks as BEV heads on a shared z-max of the trunk; its head weights fit nothing here."""
 
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
@@ -45,6 +47,12 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         state = torch.load(path, map_location=map_location, weights_only=False)
     except Exception as err:  # torch raises several types for a corrupt or foreign file
         raise ValueError(f"{path}: not a readable torch checkpoint ({err}).") from None
+    if isinstance(state, dict) and state.get("format") == 1 and "model" in state:
+        raise ValueError(f"{path}: an LCPS checkpoint of format 1, with the old BEV heads (center_head / offset_head "
+                         f"/ fog_head as small conv stacks on one shared z-max, FOG with 1 logit); this toolkit's "
+                         f"network has the official instance side (format {CHECKPOINT_FORMAT}: center_decoder + BEV "
+                         f"U-Net, offset_decoder, fog_decoder, 2-class FOG). Retrain, or warm-start the LiDAR path "
+                         f"with `lcps-train --init-from` after re-saving its weights.")
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or "model" not in state:
         raise ValueError(f"{path}: not an LCPS checkpoint of format {CHECKPOINT_FORMAT} (written by `lcps-train`).")
     return state
@@ -71,7 +79,11 @@ def model_config_from_dict(data: dict[str, Any]) -> ModelConfig:
     grid = GridConfig(shape=tuple(grid["shape"]), rho_range=tuple(grid["rho_range"]),
                       phi_range=tuple(grid["phi_range"]), z_range=tuple(grid["z_range"]))
     rest = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k != "grid"}
-    return ModelConfig(grid=grid, **rest)
+    try:
+        return ModelConfig(grid=grid, **rest)
+    except TypeError as err:
+        raise ValueError(f"model config does not fit this toolkit's ModelConfig ({err}); the checkpoint was written "
+                         "by another version") from None
 
 
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, dict[str, Any]]:
@@ -83,8 +95,24 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
     state = load_checkpoint(path, map_location="cpu")
     cfg = model_config_from_dict(state["model_config"])
     net = LCPSNet(cfg)
+    missing, unexpected, mismatched = state_dict_mismatch(net, state["model"])
+    if missing or unexpected or mismatched:
+        raise ValueError(f"{path}: the weights do not fit the network its config describes: "
+                         + "; ".join(f"{what}: {', '.join(keys[:6])}{' ...' if len(keys) > 6 else ''}"
+                                     for what, keys in (("missing", missing), ("unexpected", unexpected),
+                                                        ("shape mismatch", mismatched)) if keys))
     net.load_state_dict(state["model"])
     return net.to(device).eval(), state
+
+
+def state_dict_mismatch(net: nn.Module, state: dict[str, Any]) -> tuple[list[str], list[str], list[str]]:
+    """(missing keys, unexpected keys, 'key (theirs) vs (ours)' shape mismatches) of ``state`` for ``net``."""
+    ours = net.state_dict()
+    missing = [k for k in ours if k not in state]
+    unexpected = [k for k in state if k not in ours]
+    mismatched = [f"{k} {tuple(state[k].shape)} vs {tuple(v.shape)}" for k, v in ours.items()
+                  if k in state and hasattr(state[k], "shape") and tuple(state[k].shape) != tuple(v.shape)]
+    return missing, unexpected, mismatched
 
 
 def unwrap(net: nn.Module) -> nn.Module:

@@ -87,9 +87,15 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
     run_dir = Path(run_dir)
     owns_group = not torch.distributed.is_initialized()
     ctx = init_distributed(device)
+    # Training draws (DropBlock, dropout) come from torch's global RNG: seed it from the run's seed
+    # inside a fork, so a run does not depend on the caller's RNG state and leaves it untouched; a
+    # resumed run restores the saved state inside the fork.
+    devices = [ctx.device.index or 0] if ctx.device.type == "cuda" else []
     try:
-        return _train(cfg, Path(train_folder), run_dir, None if val_folder is None else Path(val_folder), resume,
-                      ctx, stop_after_steps, progress and ctx.is_main)
+        with torch.random.fork_rng(devices=devices):
+            torch.manual_seed(cfg.seed)
+            return _train(cfg, Path(train_folder), run_dir, None if val_folder is None else Path(val_folder), resume,
+                          ctx, stop_after_steps, progress and ctx.is_main)
     finally:
         if owns_group:
             shutdown(ctx)

@@ -42,12 +42,12 @@ def test_total_loss_weights_and_l2d(shards):
     by_hand = F.cross_entropy(out.pair_logits[keep], labels[keep])
     torch.testing.assert_close(terms.pixel, by_hand)
     assert terms.fog is not None and float(terms.fog.detach()) > 0
-    expected = (terms.sem_ce + terms.sem_lovasz) + 100 * terms.center + 10 * terms.offset + terms.fog + terms.pixel
+    expected = (terms.sem_ce + terms.sem_lovasz) + 100 * terms.center + 10 * terms.offset + 10 * terms.fog + terms.pixel
     torch.testing.assert_close(terms.total, expected)
     # Each weight acts on its own term only.
     torch.manual_seed(0)
     again, _ = forward_loss(LCPSNet(cfg), batch, cfg, LossConfig(pixel_weight=3.0, fog_weight=0.5))
-    torch.testing.assert_close(again.total, expected + 2.0 * terms.pixel - 0.5 * terms.fog)
+    torch.testing.assert_close(again.total, expected + 2.0 * terms.pixel - 9.5 * terms.fog)
 
 
 def test_lidar_only_and_pvp_rows_have_no_l2d_or_fog(shards):

@@ -41,7 +41,8 @@ def test_presets():
     full = model_preset("nuscenes")
     assert (full.fusion, full.sara, full.use_fog) == ("pvp", True, True) and full.grid == nus.grid
     kitti = model_preset("semantickitti")
-    assert kitti.grid.rho_range == (0.0, 50.0) and kitti.grid.z_range == (-4.0, 2.0)
+    assert kitti.grid.rho_range == (0.0, 50.0) and kitti.grid.z_range == (-5.0, 3.0)  # official LCPS KITTI
+    assert kitti.image_input_size == (640, 360) and nus.image_input_size is None
     assert kitti.num_classes == 20 and kitti.thing_classes == tuple(range(1, 9))
     assert model_preset("tiny").grid.shape == (60, 45, 8)
     assert model_preset("tiny").fusion == "none"  # the bare CPU smoke preset stays LiDAR only
@@ -74,10 +75,9 @@ def test_forward_contract_and_gradients_reach_every_parameter():
     assert out.voxel_indices.dtype == torch.int32 and out.point_voxel.dtype == torch.int64
     assert out.point_voxel.shape == (2500,) and out.point_grid_index.shape == (2500, 3)
     assert out.point_logits.shape == (2500, m)
-    assert out.center.shape == (2, 1, r, p) and out.offset.shape == (2, 2, r, p) and out.fog.shape == (2, 1, r, p)
+    assert out.center.shape == (2, 1, r, p) and out.offset.shape == (2, 2, r, p) and out.fog.shape == (2, 2, r, p)
     floats = (out.voxel_logits, out.point_logits, out.center, out.offset, out.fog)
     assert all(t.dtype == torch.float32 and bool(torch.isfinite(t).all()) for t in floats)
-    assert bool(((out.center > 0) & (out.center < 1)).all())
     torch.testing.assert_close(out.point_logits, out.voxel_logits[out.point_voxel])
     sum(t.sum() for t in floats).backward()
     for name, prm in net.named_parameters():
@@ -124,14 +124,26 @@ def test_fuse_hook_is_used():
         assert not torch.allclose(base(batch).voxel_logits, fused(batch).voxel_logits)
 
 
-def test_nuscenes_parameter_count():
+# Official counts (state-dict listing of ptBEVnet): full model and LiDAR-only (the official code
+# always builds the FOG branch, so its LiDAR-only count includes it; the paper's ablation baseline
+# row has no FOG). Ours are 128 fewer where PVP exists: the attention's key bias, which the softmax
+# cancels, is not a parameter here (docs/official-checkpoints.md).
+OFFICIAL_COUNTS = {"nuscenes": (77_740_564, 65_812_312), "semantickitti": (77_751_319, 65_822_683)}
+
+
+@pytest.mark.parametrize("family", ["nuscenes", "semantickitti"])
+def test_parameter_counts_equal_the_official_network(family):
     with torch.device("meta"):
-        base = sum(p.numel() for p in LCPSNet(model_preset("nuscenes-baseline")).parameters())
-        full = sum(p.numel() for p in LCPSNet(model_preset("nuscenes")).parameters())
-    print(f"LCPSNet nuScenes LiDAR-only {base / 1e6:.2f} M (paper 65.9 M), full {full / 1e6:.2f} M (paper 77.7 M)")
-    assert 50e6 < base < 70e6
-    # The fusion parts (image branch 11.79 M + SARA + fused Linear + PVP) add what the paper adds: 11.8 M.
-    assert 11.5e6 < full - base < 12.5e6
+        full = LCPSNet(model_preset(f"{family}-full"))
+        lidar = LCPSNet(dataclasses.replace(model_preset(f"{family}-baseline"), use_fog=True))
+        baseline = LCPSNet(model_preset(f"{family}-baseline"))
+    count = lambda net: sum(p.numel() for p in net.parameters())  # noqa: E731
+    official_full, official_lidar = OFFICIAL_COUNTS[family]
+    assert count(full) + 128 == official_full
+    assert count(lidar) == official_lidar
+    fog = count(full.fog_decoder) + count(full.fog_head)
+    assert fog == 553_856 + 111_202 and count(baseline) == official_lidar - fog
+    assert count(full.center_head) == 8_054_497  # the official BEV U-Net
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -157,8 +169,9 @@ def test_empty_batch_raises():
 
 def test_config_lists_become_tuples():
     grid = GridConfig(shape=[12, 9, 4], rho_range=[0, 10])
-    cfg = ModelConfig(grid=grid, point_mlp=[8, 8], backbone_channels=[4, 4, 4, 4, 4], bev_head_channels=[4])
+    cfg = ModelConfig(grid=grid, point_mlp=[8, 8], backbone_channels=[4, 4, 4, 4, 4], bev_unet_channels=[4, 4, 8, 8])
     assert grid.shape == (12, 9, 4) and cfg.backbone_channels == (4, 4, 4, 4, 4)
+    assert cfg.bev_unet_channels == (4, 4, 8, 8)
     hash(cfg)
 
 

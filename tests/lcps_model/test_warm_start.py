@@ -28,12 +28,12 @@ def test_fused_model_takes_the_lidar_path_and_keeps_its_own_fusion_init():
     shared = baseline.state_dict()
     assert set(report.loaded) == set(shared) and report.unused == ()
     assert set(report.missing) == set(after) - set(shared)
-    assert report.missing and all(k.startswith(("fusion.", "fog_head.")) for k in report.missing)
+    assert report.missing and all(k.startswith(("fusion.", "fog_head.", "fog_decoder.")) for k in report.missing)
     for name in report.loaded:
         assert torch.equal(after[name], shared[name]), name
     for name in report.missing:
         assert torch.equal(after[name], before[name]), name
-    assert "fusion.image_branch" in report.summary() and "fog_head" in report.summary()
+    assert "fusion.image_branch" in report.summary() and "fog_head" in report.summary() and "fog_decoder" in report.summary()
 
 
 def test_lidar_model_from_a_fused_checkpoint_reports_the_unused_image_branch():
@@ -41,7 +41,7 @@ def test_lidar_model_from_a_fused_checkpoint_reports_the_unused_image_branch():
     baseline = LCPSNet(model_preset("tiny-baseline"))
     report = warm_start(baseline, fused.state_dict())
     assert report.missing == ()
-    assert report.unused and all(k.startswith(("fusion.", "fog_head.")) for k in report.unused)
+    assert report.unused and all(k.startswith(("fusion.", "fog_head.", "fog_decoder.")) for k in report.unused)
 
 
 def test_shape_mismatch_and_foreign_state_dict_are_refused():
@@ -64,7 +64,7 @@ def test_training_run_warm_starts_from_a_baseline_checkpoint(tmp_path):
     train(fused_cfg, shards, tmp_path / "fused", device="cpu", progress=False)
     config = json.loads((tmp_path / "fused" / "config.json").read_text())
     assert config["train"]["init_from"] == str(ckpt) and config["warm_start"]["source"] == str(ckpt)
-    assert all(k.startswith(("fusion.", "fog_head.")) for k in config["warm_start"]["missing"])
+    assert all(k.startswith(("fusion.", "fog_head.", "fog_decoder.")) for k in config["warm_start"]["missing"])
     base = load_checkpoint(ckpt)["model"]
     fused = load_checkpoint(tmp_path / "fused" / "last.pt")["model"]
     weights = [k for k in base if not k.endswith(("running_mean", "running_var", "num_batches_tracked"))]
