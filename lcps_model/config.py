@@ -21,6 +21,13 @@ from dataclasses import dataclass, field, replace
 FUSION_MODES: tuple[str, ...] = ("none", "sc", "pvp")
 """``ModelConfig.fusion`` values: no image branch, simple concatenation, point-to-voxel propagation."""
 
+COMPAT_MODES: tuple[str, ...] = ("lcps", "official")
+"""``ModelConfig.compat`` values: this toolkit's corrected fusion and post-processing, or what the
+official network computes (per frame), for its released checkpoints."""
+
+OFFICIAL_PHI_BOUND = 3.1415926
+"""The official configs' phi range is [-3.1415926, 3.1415926], not [-pi, pi]."""
+
 
 def _check(cond: bool, msg: str) -> None:
     if not cond:
@@ -124,6 +131,12 @@ class ModelConfig:
             the backbone: 0 is the paper's ReLU, > 0 a LeakyReLU with that slope (it passes
             gradient through negative units, so features the backbone does not use yet are not
             cut off for good).
+        compat: "lcps" (default: per-frame corrected SARA and PVP, every pair of a point, the
+            toolkit's post-processing) or "official": what the official network computes, per frame
+            (``lcps_model.fusion.official``: one pair per point, the last camera wins; SARA's global
+            CAM normalisation and frame-wide regions; PVP's theta_im query, +theta_im residual,
+            all-axis wrap and zero keys; ``lcps_model.postprocess_official``; the noise class
+            predicted). The presets ``nuscenes-official`` and ``semantickitti-official`` use it.
         pvp_layer_scale: None (paper: ``theta = Att + theta_p``) or the initial value of a learnt
             per-channel scale on PVP's attention term (LayerScale, ``theta = gamma * Att +
             theta_p``); a small value starts the fused model close to the LiDAR-only one, so
@@ -153,6 +166,7 @@ class ModelConfig:
     pvp_heads: int = 2
     pvp_layer_scale: float | None = None
     compress_negative_slope: float = 0.0
+    compat: str = "lcps"
 
     def __post_init__(self) -> None:
         for name in ("thing_classes", "point_mlp", "backbone_channels", "bev_unet_channels"):
@@ -197,6 +211,9 @@ class ModelConfig:
                f"({self.voxel_feature_dim})")
         _check(0.0 <= self.compress_negative_slope < 1.0,
                f"ModelConfig.compress_negative_slope must lie in [0, 1); got {self.compress_negative_slope!r}")
+        _check(self.compat in COMPAT_MODES, f"ModelConfig.compat must be one of {COMPAT_MODES}; got {self.compat!r}")
+        _check(self.compat == "lcps" or self.pvp_layer_scale is None,
+               "ModelConfig.compat='official' computes the official PVP, which has no LayerScale; set pvp_layer_scale=None")
         _check(self.pvp_layer_scale is None or self.pvp_layer_scale > 0.0,
                f"ModelConfig.pvp_layer_scale must be None or > 0; got {self.pvp_layer_scale!r}")
 
@@ -265,11 +282,18 @@ def _row(family: str, row: str) -> ModelConfig:
 
 _PRESETS = {**{name: (name, _BARE_ROW[name]) for name in _FAMILIES},
             **{f"{name}-{row}": (name, row) for name in _FAMILIES for row in ABLATION_ROWS}}
+_OFFICIAL = {"nuscenes-official": "nuscenes", "semantickitti-official": "semantickitti"}
+
+
+def _official(family: str) -> ModelConfig:
+    cfg = _row(family, "full")
+    grid = replace(cfg.grid, phi_range=(-OFFICIAL_PHI_BOUND, OFFICIAL_PHI_BOUND))
+    return replace(cfg, grid=grid, compat="official")
 
 
 def preset_names() -> tuple[str, ...]:
     """Names accepted by :func:`model_preset`."""
-    return tuple(_PRESETS)
+    return (*_PRESETS, *_OFFICIAL)
 
 
 def model_preset(name: str) -> ModelConfig:
@@ -281,7 +305,9 @@ def model_preset(name: str) -> ModelConfig:
             20 classes, things 1..8, images fed at 640 x 360) or ``tiny`` (60x45x8, narrow layers, nuScenes classes; CPU
             tests and the demo), followed by ``-baseline``, ``-sc``, ``-pvp``, ``-sara-pvp`` or
             ``-full`` (:data:`ABLATION_ROWS`). ``nuscenes`` / ``semantickitti`` alone are the full
-            model; ``tiny`` alone is ``tiny-baseline`` (LiDAR only).
+            model; ``tiny`` alone is ``tiny-baseline`` (LiDAR only). ``nuscenes-official`` /
+            ``semantickitti-official``: the full model computing what the official network computes
+            (``compat="official"``, the official phi range), for converted released checkpoints.
 
     Returns:
         A new frozen ``ModelConfig``.
@@ -289,6 +315,8 @@ def model_preset(name: str) -> ModelConfig:
     Raises:
         ValueError: for an unknown name, listing the valid ones.
     """
+    if name in _OFFICIAL:
+        return _official(_OFFICIAL[name])
     if name not in _PRESETS:
-        raise ValueError(f"unknown model preset {name!r}; valid presets: {', '.join(_PRESETS)}")
+        raise ValueError(f"unknown model preset {name!r}; valid presets: {', '.join(preset_names())}")
     return _row(*_PRESETS[name])

@@ -24,6 +24,7 @@ from lcps_model.data.collate import Batch
 from lcps_model.data.collate import network_input as collate_network_input
 from lcps_model.evaluate import PostprocessConfig
 from lcps_model.postprocess import fog_foreground, panoptic_from_predictions
+from lcps_model.postprocess_official import official_frame_from_output
 
 
 @dataclass(frozen=True)
@@ -132,6 +133,11 @@ def predict_batch(model: LoadedModel, batch: Batch) -> list[tuple[Tensor, Tensor
     results = []
     for b in range(batch.batch_size):
         rows = slice(offsets[b], offsets[b + 1])
+        if model.net.cfg.compat == "official":  # the official post-processing (lcps_model.postprocess_official)
+            psem, pinst = official_frame_from_output(out, b, rows, model.things, post.threshold, post.kernel,
+                                                     post.top_k)
+            results.append((sem[rows].cpu(), psem.cpu(), pinst.cpu()))
+            continue
         fg = None if out.fog is None else fog_foreground(out.fog[b], post.fog_threshold)
         psem, pinst = panoptic_from_predictions(
             sem[rows], out.point_grid_index[rows, :2], out.center[b, 0], out.offset[b], model.things,

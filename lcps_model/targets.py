@@ -203,11 +203,15 @@ def bev_instance_targets(
     # Clipped points sit in the border cells; clamping rho keeps centres and offsets inside too.
     coords = points_rho_phi_cells[sel].float()
     coords = torch.stack([coords[:, 0].clamp(0.0, num_rho - 1e-3), coords[:, 1]], dim=1)
-    pair = torch.stack([batch_index[sel].long(), instance_ids[sel].long()], dim=1)
-    inst_frame_id, inst = torch.unique(pair, dim=0, return_inverse=True)
-    k = inst_frame_id.shape[0]
+    # One int64 key per (frame, instance id): torch.unique on it is far faster than unique(dim=0)
+    # and sorts the same way (frame first, then id).
+    ids = instance_ids[sel].long()
+    ids = ids - (int(ids.min()) if ids.numel() else 0)
+    span = int(ids.max()) + 1 if ids.numel() else 1
+    keys, inst = torch.unique(batch_index[sel].long() * span + ids, return_inverse=True)
+    k = keys.shape[0]
     centers = instance_centers(coords, inst, k, num_phi)
-    inst_batch = inst_frame_id[:, 0]
+    inst_batch = keys // span
 
     center = _gaussian_heatmap(centers, inst_batch, batch_size, num_rho, num_phi, sigma, truncate)
 

@@ -31,6 +31,7 @@ from torch import Tensor, nn
 from lcps_model.batch import CameraPointBatch
 from lcps_model.config import ModelConfig
 from lcps_model.fusion.fused_pairs import CameraSlots, camera_slots, slot_images, voxelize_pairs
+from lcps_model.fusion.official import last_camera_pairs, official_pvp, official_sara
 from lcps_model.fusion.pvp import PVP
 from lcps_model.fusion.sara import SARA
 from lcps_model.fusion.simple_concat import SimpleConcat
@@ -73,6 +74,8 @@ class LCPSFusion(nn.Module):
         self.mode = cfg.fusion
         self.grid_shape = cfg.grid.shape
         self.image_input_size = cfg.image_input_size
+        self.official = cfg.compat == "official"
+        self.sara_tau = cfg.sara_tau
         c = cfg.image_channels
         self.image_branch = SwiftNetResNet18(out_channels=c, spp_channels=c, stem_stride=cfg.image_stem_stride)
         self.sara = SARA(c, cfg.num_classes, cfg.sara_tau, use_gt_class=cfg.sara_use_gt_class) if cfg.sara else None
@@ -95,6 +98,8 @@ class LCPSFusion(nn.Module):
             :class:`PairFeatures`; every result of a frame depends only on that frame.
         """
         slots = camera_slots(batch)
+        if self.official:
+            slots = last_camera_pairs(slots)
         c = self.image_branch.out_channels
         num_pairs = int(slots.pair_point.shape[0])
         if num_pairs == 0:
@@ -113,6 +118,10 @@ class LCPSFusion(nn.Module):
         pixel = sample_pixel_features(maps, slots.pair_slot, slots.pair_uv, slots.slot_size)  # (P', C)
         if self.sara is None:
             return PairFeatures(slots=slots, pixel=pixel, region=None, pair_logits=None)
+        if self.official:
+            logits, region = official_sara(self.sara.classifier.weight, maps, slots.slot_frame, slots.pair_slot, pixel,
+                                           self.sara_tau)
+            return PairFeatures(slots=slots, pixel=pixel, region=region, pair_logits=logits)
         labels = None if point_labels is None else point_labels[slots.pair_point]
         out = self.sara(maps, slots.slot_frame, slots.pair_slot, pixel, labels)
         return PairFeatures(slots=slots, pixel=pixel, region=out.pair_region_feats, pair_logits=out.pair_logits)
@@ -134,6 +143,9 @@ class LCPSFusion(nn.Module):
             return voxel_features  # what PVP returns for voxels without fused neighbours
         fused = self.pair_proj(torch.cat((point_features[point], pairs.image_features()), dim=1))  # (P', Cv)
         theta_im, im_indices = voxelize_pairs(fused, voxels.point_voxel[point], voxels.voxel_indices)
+        if self.official:
+            im_rows = torch.unique(voxels.point_voxel[point], sorted=True)  # voxelize_pairs' row order
+            return official_pvp(self.pvp, voxel_features, theta_im, im_rows, im_indices, self.grid_shape)
         return self.pvp(voxel_features, voxels.voxel_indices, theta_im, im_indices, self.grid_shape)
 
     def concatenate(self, point_features: Tensor, pairs: PairFeatures) -> Tensor:

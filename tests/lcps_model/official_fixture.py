@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import os
 import zlib
 from pathlib import Path
@@ -58,7 +59,13 @@ def recipe_tensor(key: str, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def recipe_state_dict(case: str) -> dict[str, torch.Tensor]:
-    """Official-keyed weights of a case, from the recipe, in the listing's order."""
+    """Official-keyed weights of a case, from the recipe, in the listing's order (a new dict; the
+    tensors are shared between calls and must not be modified in place)."""
+    return dict(_recipe(case))
+
+
+@functools.lru_cache(maxsize=2)
+def _recipe(case: str) -> dict[str, torch.Tensor]:
     return {r["key"]: torch.from_numpy(np.asarray(recipe_tensor(r["key"], _shape(r["shape"]))))
             for r in key_rows(case)}
 

@@ -106,3 +106,23 @@ def test_parameter_counts_per_official_part(official_run):
     for part, n in official_counts.items():
         assert our_counts.get(part, 0) + inert.get(part, 0) == n, part
     assert sum(official_counts.values()) == {"nuscenes": 77_740_564, "kitti": 77_751_319}[case]
+
+
+@torch.no_grad()
+def test_official_post_processing_gives_the_official_panoptic_per_point(official_run):
+    from lcps_model.postprocess_official import official_centers, official_frame_panoptic
+
+    case, a, net, _ = official_run
+    voxels = cylindrical_voxelize(torch.from_numpy(a["xyz"]), torch.from_numpy(a["intensity"]),
+                                  torch.zeros(len(a["xyz"]), dtype=torch.int64), net.cfg.grid)
+    trunk = net.backbone.forward_trunk(net.compress(torch.from_numpy(a["voxel_fused_feature"])),
+                                       voxels.voxel_indices, 1)
+    out = net.predict(trunk, voxels, 1)
+    max_thing = max(net.cfg.thing_classes)
+    for shift, centres, panoptic in ((0.0, "centers", "point_panoptic"),
+                                     (float(a["pp_center_shift"]), "pp_shift_centers", "pp_shift_point_panoptic")):
+        center = out.center[0, 0] + shift
+        assert torch.equal(official_centers(center), torch.from_numpy(a[centres]))
+        ours = official_frame_panoptic(out.voxel_logits, out.voxel_indices, out.point_voxel, center, out.offset[0],
+                                       out.fog[0], max_thing)
+        assert torch.equal(ours, torch.from_numpy(a[panoptic]).long()), f"{case} shift {shift}"

@@ -1,0 +1,97 @@
+"""``lcps-convert official``: a released LCPS checkpoint -> a checkpoint of this toolkit
+(docs/official-checkpoints.md).
+
+The result loads in ``lcps-eval``, ``lcps-predict`` and ``lcps-train --init-from``: the network is
+the dataset's official-compatible preset (``nuscenes-official`` / ``semantickitti-official``),
+which computes what the official network computes, per frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from lcps_model.config import ModelConfig, model_preset
+from lcps_model.convert.state_dict import ConversionReport, convert_official_state_dict
+from lcps_model.network import LCPSNet
+from lcps_model.train.checkpoint import save_checkpoint
+from lcps_model.train.config import TrainConfig
+from schemas.classes import nuscenes_class_info, semantickitti_class_info
+
+DATASETS = {"nuscenes": nuscenes_class_info, "semantickitti": semantickitti_class_info}
+NESTED_KEYS = ("state_dict", "model", "model_state_dict", "net", "network")
+"""Keys under which training scripts commonly nest a state dict (checked in this order)."""
+
+
+def read_official_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """The tensors of an official checkpoint: a raw state dict, or one nested under :data:`NESTED_KEYS`.
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: unreadable, or no state dict inside (names the keys).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such checkpoint file.")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for corrupt / foreign files
+        raise ValueError(f"{path}: not a readable torch checkpoint ({type(err).__name__}: {err}).") from None
+    if isinstance(data, Mapping):
+        for key in NESTED_KEYS:
+            if isinstance(data.get(key), Mapping) and _is_state_dict(data[key]):
+                return dict(data[key])
+        if _is_state_dict(data):
+            return dict(data)
+        keys = ", ".join(map(str, list(data)[:8]))
+        raise ValueError(f"{path}: holds no state dict of tensors (top-level keys: {keys}); expected the official "
+                         f"ptBEVnet state_dict, raw or under one of {', '.join(NESTED_KEYS)}.")
+    raise ValueError(f"{path}: holds a {type(data).__name__}, not a state dict.")
+
+
+def _is_state_dict(data: Mapping) -> bool:
+    return bool(data) and all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in data.items())
+
+
+def official_model_config(dataset: str, classes: dict[str, Any]) -> ModelConfig:
+    """The official-compatible preset of ``dataset`` with its class block."""
+    return dataclasses.replace(model_preset(f"{dataset}-official"), num_classes=len(classes["names"]),
+                               thing_classes=tuple(int(t) for t in classes["things"]))
+
+
+def convert_official_checkpoint(checkpoint: str | os.PathLike, dataset: str,
+                                out: str | os.PathLike) -> ConversionReport:
+    """Convert a released LCPS checkpoint and save it as an ``lcps-train``-format checkpoint.
+
+    Args:
+        checkpoint: the official file (e.g. ``nusc_79.8.pt``), keys with or without ``module.``.
+        dataset: "nuscenes" or "semantickitti" (the class block and the preset).
+        out: where to write the converted checkpoint (atomically).
+
+    Returns:
+        The :class:`ConversionReport` (also stored in the checkpoint under ``converted_from``).
+
+    Raises:
+        ValueError: unknown dataset; unknown, missing or mis-shaped tensors (all named).
+        FileNotFoundError: no such checkpoint.
+    """
+    if dataset not in DATASETS:
+        raise ValueError(f"unknown dataset {dataset!r}; expected one of {', '.join(DATASETS)}.")
+    classes = DATASETS[dataset]()
+    cfg = official_model_config(dataset, classes)
+    with torch.device("meta"):
+        target = LCPSNet(cfg).state_dict()  # keys and shapes only
+    official = read_official_state_dict(checkpoint)
+    state, report = convert_official_state_dict(official, target, source=str(checkpoint))
+    train_config = TrainConfig(model=f"{dataset}-official")
+    save_checkpoint(out, {
+        "model": state, "model_config": dataclasses.asdict(cfg), "classes": classes,
+        "train_config": train_config.to_dict(), "step": 0, "epoch": 0, "best_pq": None,
+        "converted_from": {"path": str(checkpoint), "tensors": len(report.converted), "dropped": list(report.dropped),
+                           "transformed": list(report.transformed)},
+    })
+    return report
