@@ -94,7 +94,8 @@ def iterate_predictions(net: nn.Module, dataset: Dataset, device: torch.device, 
 def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: PostprocessConfig = PostprocessConfig(),
                      batch_size: int = 2, workers: int = 0, max_frames: int | None = None,
                      progress: bool = True) -> PanopticResult:
-    """PQ / mIoU of ``net`` over a labelled ShardDataset (no augmentation), nuScenes-devkit protocol.
+    """PQ / mIoU of ``net`` over a labelled ShardDataset (no augmentation), the benchmark's protocol
+    (nuScenes devkit; SemanticKITTI: the official evaluate_panoptic.py, segments keyed by the whole label).
 
     Args:
         net: LCPSNet (unwrapped), on ``device``.
@@ -114,6 +115,13 @@ def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: Postpr
     """
     classes = dataset.manifest.classes
     evaluator = PanopticEvaluator.from_class_info(classes)
+    # SemanticKITTI: score as the official evaluate_panoptic.py scores the written .label files,
+    # segments keyed by the whole uint32 label on both sides (lcps_model.export.semantickitti).
+    inverse = None
+    if classes.get("label_source") == "semantickitti" and classes.get("inverse_map"):
+        from lcps_model.export.semantickitti import inverse_lut
+
+        inverse = inverse_lut(classes).astype(np.int64)
     things = tuple(int(t) for t in classes["things"])
     ignore = int(classes["ignore_index"])
     for batch, b, psem, pinst in iterate_predictions(net, dataset, device, things, ignore, post, batch_size,
@@ -121,8 +129,12 @@ def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: Postpr
         if batch.sem_labels is None:
             raise ValueError(f"{dataset.folder}: frame {batch.tokens[b]} has no labels; evaluation needs labelled shards.")
         rows = slice(int(batch.offsets[b]), int(batch.offsets[b + 1]))
-        evaluator.update(psem.numpy(), pinst.numpy(), batch.sem_labels[rows].cpu().numpy(),
-                         batch.inst_labels[rows].cpu().numpy())
+        pred_sem, pred_inst = psem.numpy(), pinst.numpy()
+        gt_inst = batch.inst_labels[rows].cpu().numpy()
+        if inverse is not None and batch.eval_inst_labels is not None:
+            pred_inst = inverse[pred_sem] | (pred_inst.astype(np.int64) << 16)
+            gt_inst = batch.eval_inst_labels[rows].cpu().numpy()
+        evaluator.update(pred_sem, pred_inst, batch.sem_labels[rows].cpu().numpy(), gt_inst)
     return evaluator.compute()
 
 

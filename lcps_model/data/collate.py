@@ -29,6 +29,8 @@ class Batch:
         camera_size: (B, K, 2) int64 original (width, height) of every camera slot.
         camera_valid: (B, K) bool.
         images: (B, K, 3, h, w) uint8 RGB stored images, or None when not loaded.
+        eval_inst_labels: (N,) int64 benchmark instance keys (``FrameSample.eval_inst``) when every
+            frame has them, else None.
     """
 
     points: PointBatch
@@ -42,6 +44,7 @@ class Batch:
     camera_size: torch.Tensor
     camera_valid: torch.Tensor
     images: torch.Tensor | None
+    eval_inst_labels: torch.Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -142,4 +145,6 @@ def collate_frames(samples: Sequence[FrameSample]) -> Batch:
         camera_size=torch.stack([s.camera_size for s in samples]),
         camera_valid=torch.stack([s.camera_valid for s in samples]),
         images=images,
+        eval_inst_labels=(torch.cat([s.eval_inst for s in samples])
+                          if all(s.eval_inst is not None for s in samples) else None),
     )

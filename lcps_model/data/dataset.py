@@ -142,9 +142,11 @@ class ShardDataset(Dataset):
             camera_size=torch.from_numpy(camera_size),
             camera_valid=torch.from_numpy(camera_valid),
             images=None if images is None else torch.from_numpy(images),
+            eval_inst=None if labels is None or len(labels) < 3 else torch.from_numpy(labels[2]),
         )
 
-    def _labels(self, pts: pa.Table, where: str) -> tuple[np.ndarray, np.ndarray] | None:
+    def _labels(self, pts: pa.Table, where: str) -> tuple[np.ndarray, ...] | None:
+        """(sem, inst) or, for SemanticKITTI, (sem, inst, official instance key); None unlabelled."""
         def column(name: str) -> np.ndarray | None:
             if name not in pts.column_names or pts.column(name).null_count == pts.num_rows:
                 return None
@@ -155,7 +157,12 @@ class ShardDataset(Dataset):
 
         if self.labels.label_source == "nuscenes":
             return self.labels.map_nuscenes(column("panoptic"), column("lidarseg"), where)
-        return self.labels.map_semantickitti(column("raw_label"))
+        raw = column("raw_label")
+        mapped = self.labels.map_semantickitti(raw)
+        if mapped is None:
+            return None
+        # The official evaluator keys segments by the whole uint32 label (lcps_model.export.semantickitti).
+        return mapped[0], mapped[1], raw.astype(np.int64)
 
     def _slots(self, names: list[str], where: str) -> list[int]:
         unknown = sorted(set(names) - self.camera_slot.keys())

@@ -25,6 +25,8 @@ class FrameSample:
         camera_valid: (K,) bool, the frame has this camera.
         images: (K, 3, h, w) uint8 RGB stored images (zeros for a missing camera), or None when
             images were not loaded.
+        eval_inst: (N,) int64 instance key of the benchmark's own evaluator where it differs from
+            ``inst`` (SemanticKITTI: the whole uint32 raw label, for every point), else None.
     """
 
     token: str
@@ -38,6 +40,7 @@ class FrameSample:
     camera_size: torch.Tensor
     camera_valid: torch.Tensor
     images: torch.Tensor | None
+    eval_inst: torch.Tensor | None = None
 
     @property
     def num_points(self) -> int:

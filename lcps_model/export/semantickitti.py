@@ -4,6 +4,12 @@ Layout: ``out/sequences/XX/predictions/NNNNNN.label``, one little-endian uint32 
 ``raw_semantic_id | instance << 16`` where the raw id is the train id sent through the manifest's
 ``inverse_map`` (train id 1 -> raw 10 "car", ...). The evaluation side reads the same files back
 and maps raw ids to train ids with the ``learning_map``, as the semantic-kitti-api does.
+
+Segments are keyed as the official ``evaluate_panoptic.py`` keys them ("ensure that instance ids
+are really unique"): the instance id of a point is its **whole uint32 label**, so a segment is
+(train class, raw semantic id, instance bits). Road (raw 40) and lane-marking (raw 60) points are
+two segments of class road even with equal instance bits, and so are a car (10) and a moving car
+(252) that share instance bits.
 """
 
 from __future__ import annotations
@@ -113,7 +119,8 @@ def kitti_eval_labels(label: np.ndarray, lut: np.ndarray, where: str = "") -> tu
         where: names the file in errors.
 
     Returns:
-        (train id (N,) int64, instance (N,) int64 = label >> 16).
+        (train id (N,) int64, instance key (N,) int64 = the whole uint32 label, as the official
+        evaluator uses it: raw semantic id and instance bits together).
 
     Raises:
         ValueError: a raw semantic id the learning map does not list (e.g. train ids written
@@ -125,7 +132,7 @@ def kitti_eval_labels(label: np.ndarray, lut: np.ndarray, where: str = "") -> tu
         bad = np.unique(raw[sem == _UNMAPPED] & 0xFFFF)[:8].tolist()
         raise ValueError(f"{where}: raw semantic ids {bad} are not SemanticKITTI labels (learning_map); predictions "
                          f"must hold raw ids (train id -> inverse_map), e.g. 10 for car, not 1.")
-    return sem, raw >> 16
+    return sem, raw
 
 
 class KittiSubmission:
