@@ -9,6 +9,7 @@ and decodes six stored 640x360 JPEGs. Both run over the same frames of a dataset
 
     .venv/bin/python benchmarks/load_bench.py [--frames 16] [--work /tmp/lcps_load_bench] [--repeat 2]
     .venv/bin/python benchmarks/load_bench.py --source real      # real nuScenes JPEGs (../shared/realdata)
+    .venv/bin/python benchmarks/load_bench.py --checksum-cost    # read cost of page checksum verification
 
 The generated camera images are flat-shaded and compress far better than real photographs, so they
 decode several times faster than real nuScenes JPEGs and flatter the online path; ``--source real``
@@ -140,6 +141,32 @@ def throughput(dataset: Dataset, workers: int, collate, repeat: int) -> float:
     return repeat * len(dataset) / (time.perf_counter() - start)
 
 
+def checksum_cost(shards: Path, repeat: int) -> None:
+    """Read time of every frame's points / alignment / cameras rows through ``ShardReader`` with page
+    checksum verification on (the product default) and off; alternating passes, best of each.
+
+    Prints both rates and the cost of verification in percent (issue target: under 5 %).
+    """
+    from schemas.reader import ShardReader
+
+    def one_pass(verify: bool) -> float:
+        with ShardReader(shards, verify_pages=verify) as reader:
+            start = time.perf_counter()
+            for i in range(len(reader)):
+                for table in ("points", "alignment", "cameras"):
+                    reader.read_table(table, i)
+            return len(reader) / (time.perf_counter() - start)
+
+    one_pass(True)  # warm the file cache
+    best = {True: 0.0, False: 0.0}
+    for _ in range(max(3, repeat * 3)):
+        for verify in (False, True):
+            best[verify] = max(best[verify], one_pass(verify))
+    cost = 100.0 * (best[False] / best[True] - 1.0)
+    print(f"row-group reads, page checksums off: {best[False]:8.1f} frames/s")
+    print(f"row-group reads, page checksums on:  {best[True]:8.1f} frames/s  (verification costs {cost:+.1f} % read time)")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_load_bench"))
@@ -148,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--source", choices=("synth", "real"), default="synth",
                         help="synth: generated full-size scene; real: the real keyframe served --frames times.")
+    parser.add_argument("--checksum-cost", action="store_true",
+                        help="only measure the read cost of Parquet page checksum verification.")
     args = parser.parse_args(argv)
     # Small tensor ops in the main process stall on a busy machine with several intra-op threads;
     # DataLoader workers run with one thread, so both paths are timed with one.
@@ -158,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
         tokens = [tokens[i % len(tokens)] for i in range(args.frames)]
     else:
         root, shards, tokens, version = make_data(args.work, args.frames)
+    if args.checksum_cost:
+        checksum_cost(shards, args.repeat)
+        return 0
     n = len(tokens)
     print(f"source {args.source}: {n} samples per pass, {args.repeat} timed passes")
     online = throughput(OnlineDataset(root, version, tokens), 0, lambda b: b, args.repeat)

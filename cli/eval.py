@@ -15,12 +15,9 @@ from typing import Optional
 
 import typer
 
+from cli.errors import user_errors
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Evaluate panoptic predictions (PQ, SQ, RQ, mIoU).")
-
-
-def _fail(exc: BaseException) -> None:
-    typer.echo(f"lcps-eval: error: {exc}", err=True)
-    raise typer.Exit(code=1)
 
 
 def _report(result, out: Optional[Path]) -> None:
@@ -51,7 +48,7 @@ def shards(
     from lcps_model.train.config import TrainConfig
     from lcps_model.train.distributed import resolve_device
 
-    try:
+    with user_errors("lcps-eval"):
         dev = resolve_device(device)
         net, state = load_model(checkpoint, dev)
         dataset = ShardDataset(folder, load_images=net.cfg.uses_images)
@@ -60,8 +57,6 @@ def shards(
                              f"({len(state['classes']['names'])} classes).")
         post = TrainConfig.from_dict(state["train_config"]).postprocess
         result = evaluate_dataset(net, dataset, dev, post, batch_size, workers, max_frames, progress)
-    except (ValueError, OSError) as exc:
-        _fail(exc)
     _report(result, out)
 
 
@@ -84,7 +79,7 @@ def nuscenes(
     from lcps_prep.nuscenes.reader import NuScenesReader
     from schemas.classes import nuscenes_class_info
 
-    try:
+    with user_errors("lcps-eval"):
         pred_dir = predictions / "panoptic" / eval_set
         if not pred_dir.is_dir():
             raise FileNotFoundError(f"{pred_dir}: no prediction folder; expected "
@@ -107,8 +102,6 @@ def nuscenes(
                                                  len(classes["names"]))
             evaluator.update(sem, inst, gt_sem, gt_inst)
         result = evaluator.compute()
-    except (ValueError, OSError) as exc:
-        _fail(exc)
     _report(result, out)
 
 
@@ -129,7 +122,7 @@ def semantickitti(
     from lcps_prep.semantickitti import SemanticKittiReader, read_labels, read_scan, sequence_name
     from schemas.classes import semantickitti_class_info
 
-    try:
+    with user_errors("lcps-eval"):
         reader = SemanticKittiReader(root)
         names = [sequence_name(s) for v in sequences for s in v.split(",") if s.strip()]
         refs = reader.keyframes(reader.select_scenes(scenes=names))
@@ -150,8 +143,6 @@ def semantickitti(
             sem, inst = kitti_eval_labels(read_kitti_label_file(pred_path, num_points), lut, str(pred_path))
             evaluator.update(sem, inst, gt_sem, gt_inst)
         result = evaluator.compute()
-    except (ValueError, OSError) as exc:
-        _fail(exc)
     _report(result, out)
 
 

@@ -14,12 +14,9 @@ from typing import Optional
 
 import typer
 
+from cli.errors import user_errors
+
 app = typer.Typer(add_completion=False, help="Predict shards with a checkpoint; write nuScenes / SemanticKITTI files.")
-
-
-def _fail(exc: BaseException) -> None:
-    typer.echo(f"lcps-predict: error: {exc}", err=True)
-    raise typer.Exit(code=1)
 
 
 @app.command()
@@ -41,12 +38,10 @@ def predict(
     from lcps_model.export.run import export_predictions
     from lcps_model.train.distributed import resolve_device
 
-    try:
+    with user_errors("lcps-predict"):
         summary = export_predictions(checkpoint, shards, out, fmt=fmt, eval_set=eval_set, batch_size=batch_size,
                                      device=resolve_device(device), render=render, workers=workers,
                                      meta_task="segmentation" if meta_task else None, progress=progress)
-    except (ValueError, OSError) as exc:
-        _fail(exc)
     typer.echo(summary.format_text(), err=True)
     typer.echo(str(summary.out))
 

@@ -12,13 +12,9 @@ from typing import Optional
 
 import typer
 
+from cli.errors import user_errors
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Offline prep: ACPA alignment into Parquet shards.")
-
-
-def _fail(exc: BaseException) -> None:
-    """User-facing error: the message on stderr, exit code 1, no traceback."""
-    typer.echo(f"lcps-prep: error: {exc}", err=True)
-    raise typer.Exit(code=1)
 
 
 @app.command()
@@ -43,7 +39,7 @@ def nuscenes(
     from lcps_prep.prep import run_prep
     from lcps_prep.prep_manifest import format_summary
 
-    try:
+    with user_errors("lcps-prep"):
         config = PrepConfig(
             dataset="nuscenes", root=str(root), version=version, split=split,
             scenes=tuple(scenes) if scenes else None, image_scale=image_scale, min_depth=min_depth,
@@ -51,8 +47,6 @@ def nuscenes(
             jpeg_quality=jpeg_quality, fast_decode=fast_decode,
         )
         result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress)
-    except (ValueError, OSError) as exc:  # PrepError, SchemaVersionError and missing files are all user-facing
-        _fail(exc)
     typer.echo(format_summary(result.manifest, result.seconds, result.shards_written, result.shards_reused), err=True)
     typer.echo(str(result.out))
 
@@ -85,27 +79,33 @@ def semantickitti(
     from lcps_prep.prep import run_prep
     from lcps_prep.prep_manifest import format_summary
 
-    try:
+    with user_errors("lcps-prep"):
         config = PrepConfig.preset(
             "semantickitti", root=str(root), split=split, scenes=_sequence_list(sequences), image_scale=image_scale,
             min_depth=min_depth, on_error=on_error, frames_per_shard=frames_per_shard, jpeg_quality=jpeg_quality,
         )
         result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress)
-    except (ValueError, OSError) as exc:
-        _fail(exc)
     typer.echo(format_summary(result.manifest, result.seconds, result.shards_written, result.shards_reused), err=True)
     typer.echo(str(result.out))
 
 
 @app.command()
-def inspect(folder: Path = typer.Argument(..., help="shard folder written by lcps-prep.")) -> None:
-    """Schema version, counts, matched-point share per camera, pairs per point, labels, skipped frames."""
+def inspect(
+    folder: Path = typer.Argument(..., help="shard folder written by lcps-prep."),
+    verify: bool = typer.Option(False, "--verify", help="also hash every shard file and compare the manifest's sha256."),
+    progress: bool = typer.Option(True, help="progress bar of --verify on stderr."),
+) -> None:
+    """Schema version, counts, matched-point share per camera, pairs per point, labels, skipped frames.
+
+    Every read verifies the files' page checksums and sizes; --verify adds a full sha256 check and
+    exits 1 naming every file that differs."""
     from lcps_prep.inspect import format_inspection, inspect_shards
 
-    try:
-        report = inspect_shards(folder)
-    except (ValueError, OSError) as exc:
-        _fail(exc)
+    with user_errors("lcps-prep"):
+        report = inspect_shards(folder, verify=verify, progress=progress)
+    if report.get("verify"):
+        typer.echo(f"lcps-prep: error: {format_inspection(report)}", err=True)
+        raise typer.Exit(code=1)
     typer.echo(format_inspection(report))
 
 
@@ -119,10 +119,8 @@ def overlay(
     from lcps_prep.overlay import write_overlay
 
     key: int | str = int(frame) if frame.lstrip("-").isdigit() else frame
-    try:
+    with user_errors("lcps-prep"):
         path = write_overlay(folder, key, out)
-    except (ValueError, OSError, KeyError, IndexError) as exc:
-        _fail(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc)
     typer.echo(str(path))
 
 
@@ -142,7 +140,7 @@ def synth(
     mini-split scenes) or SemanticKITTI layout."""
     from lcps_prep import synth as synth_lib
 
-    try:
+    with user_errors("lcps-prep"):
         if dataset == "nuscenes":
             cfg = synth_lib.SynthConfig.preset(preset)
             names = {"scenes": scenes, "keyframes_per_scene": keyframes}
@@ -156,8 +154,6 @@ def synth(
         changes = {**names, "seed": seed, "width": width, "height": height}
         changes = {k: (tuple(v) if isinstance(v, list) else v) for k, v in changes.items() if v not in (None, [], ())}
         generate(dataclasses.replace(cfg, **changes), out, overwrite=overwrite)
-    except (ValueError, OSError) as exc:
-        _fail(exc)
     typer.echo(str(out))
 
 

@@ -22,6 +22,8 @@ from typing import Optional
 
 import typer
 
+from cli.errors import user_errors
+
 app = typer.Typer(add_completion=False, help="Train LCPS (LiDAR-camera panoptic segmentation) on shard folders.")
 
 _DATASET_PRESET = {"nuscenes": "nuscenes", "semantickitti": "semantickitti"}
@@ -76,7 +78,7 @@ def train(
 
     if epochs is not None and max_steps is not None:
         _fail(ValueError("pass either --epochs or --max-steps, not both."))
-    try:
+    with user_errors("lcps-train"):
         if resume:
             if out is None:
                 raise ValueError("--resume needs --out RUN_DIR (the run folder to continue).")
@@ -116,8 +118,6 @@ def train(
             cfg = dataclasses.replace(cfg, workers=workers)
         result = run_training(cfg, shards, out, val_folder=val, resume=resume, device=device,
                               stop_after_steps=stop_after, progress=progress)
-    except (ValueError, OSError, NonFiniteLossError) as exc:
-        _fail(exc)
     if int(os.environ.get("RANK", "0")) == 0:
         best = "-" if result.best_pq is None else f"{100 * result.best_pq:.2f}"
         typer.echo(f"steps {result.step}, epochs {result.epoch}, best val PQ {best}", err=True)

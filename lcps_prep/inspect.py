@@ -7,9 +7,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow.parquet as pq
 
+from schemas.manifest import read_manifest
 from schemas.reader import ShardReader
+from schemas.verify import open_parquet, read_parquet, read_row_group, verify_sha256
 
 PAIRS_BINS = ("0", "1", "2", "3+")
 
@@ -26,8 +27,14 @@ def _label_lookup(classes: dict[str, Any]) -> tuple[str, np.ndarray | None, int]
     return "lidarseg", None, -1
 
 
-def inspect_shards(folder: str | os.PathLike) -> dict[str, Any]:
+def inspect_shards(folder: str | os.PathLike, verify: bool = False, progress: bool = False) -> dict[str, Any]:
     """Statistics of a shard folder, reading only the needed columns of each shard file.
+
+    Args:
+        folder: shard folder.
+        verify: also hash every part and compare the manifest's sha256 (``verify`` key of the report:
+            list of problems, empty when every file matches).
+        progress: progress bar of the hashing.
 
     Returns:
         dict with schema_version, dataset, dataset_version, counts (frames, points, pairs,
@@ -35,9 +42,14 @@ def inspect_shards(folder: str | os.PathLike) -> dict[str, Any]:
         pairs_per_point (histogram over PAIRS_BINS), label_histogram (training class name ->
         points: nuScenes challenge classes, SemanticKITTI train ids; None without labels), skipped (manifest list).
     """
+    folder = Path(folder)
+    # Hash first: opening reads the frames parts, and a damaged one should be reported as such.
+    problems = verify_sha256(folder, read_manifest(folder).shards, progress) if verify else None
+    if problems:
+        # Statistics of corrupt files would be meaningless; report the files instead.
+        return {"folder": str(folder), "verify": problems}
     reader = ShardReader(folder)
     m = reader.manifest
-    folder = Path(folder)
     pairs_hist = np.zeros(len(PAIRS_BINS), dtype=np.int64)
     per_camera: dict[str, int] = {c: 0 for c in m.cameras}
     names = m.classes.get("names", [])
@@ -47,11 +59,13 @@ def inspect_shards(folder: str | os.PathLike) -> dict[str, Any]:
     points = pairs = matched = 0
     for shard in m.shards:
         name = shard["name"]
-        alignment = pq.ParquetFile(folder / "alignment" / f"{name}.parquet")
-        pts = pq.read_table(folder / "points" / f"{name}.parquet", columns=[column])
-        n = pq.read_table(folder / "frames" / f"{name}.parquet", columns=["num_points"]).column("num_points").to_pylist()
+        al_path = folder / "alignment" / f"{name}.parquet"
+        alignment = open_parquet(al_path)
+        pts = read_parquet(folder / "points" / f"{name}.parquet", columns=[column])
+        read_parquet(folder / "cameras" / f"{name}.parquet", columns=["camera"])  # page checksums of the small columns
+        n = read_parquet(folder / "frames" / f"{name}.parquet", columns=["num_points"]).column("num_points").to_pylist()
         for rg, num_points in enumerate(n):  # row group rg of every table is frame rg of the shard
-            al = alignment.read_row_group(rg, columns=["point_index", "camera"])
+            al = read_row_group(alignment, al_path, rg, columns=["point_index", "camera"])
             counts = np.bincount(al.column("point_index").to_numpy(), minlength=num_points)
             pairs_hist += np.bincount(np.minimum(counts, 3), minlength=4)
             cams, k = np.unique(np.asarray(al.column("camera").to_pylist(), dtype=object), return_counts=True)
@@ -81,11 +95,15 @@ def inspect_shards(folder: str | os.PathLike) -> dict[str, Any]:
         "pairs_per_point": dict(zip(PAIRS_BINS, pairs_hist.tolist())),
         "label_histogram": dict(zip(names, label_hist.tolist())) if labelled else None,
         "skipped": list(m.skipped),
+        "verify": problems,
     }
 
 
 def format_inspection(report: dict[str, Any]) -> str:
     """Plain-text rendering of inspect_shards' report."""
+    if report.get("verify"):
+        return "\n".join([f"{report['folder']}: {len(report['verify'])} file(s) fail verification:",
+                          *[f"  {p}" for p in report["verify"]]])
     c = report["counts"]
     pts = max(c["points"], 1)
     lines = [
@@ -103,6 +121,8 @@ def format_inspection(report: dict[str, Any]) -> str:
     else:
         lines.append("label histogram (training classes):")
         lines += [f"  {name:<22} {k:>10} ({100.0 * k / pts:5.1f} %)" for name, k in report["label_histogram"].items()]
+    if report.get("verify") is not None:
+        lines.append("verify: every file matches the manifest's sha256")
     lines.append(f"skipped frames: {len(report['skipped'])}")
     lines += [f"  {s['scene_name']} {s['lidar_token']}: {s['reason']}" for s in report["skipped"]]
     return "\n".join(lines)

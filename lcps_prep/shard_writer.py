@@ -70,14 +70,16 @@ def write_text_atomic(path: Path, text: str) -> None:
 def write_parquet_atomic(path: Path, schema: pa.Schema, row_groups: Sequence[pa.Table]) -> None:
     """Write one Parquet file with exactly one row group per table in ``row_groups`` (empty ones too).
 
-    Deterministic for a given pyarrow version: fixed codec, statistics on, no timestamps.
+    Deterministic for a given pyarrow version: fixed codec, statistics on, no timestamps. Every data
+    page carries a CRC32 checksum that readers verify (schemas.verify).
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     compression = {f.name: ("none" if f.type == pa.binary() else COMPRESSION) for f in schema}
     # Dictionary pages only for strings: on float columns they cost 2x the write time and grow the file.
     dictionary = [f.name for f in schema if f.type == pa.string()]
-    with pq.ParquetWriter(tmp, schema, compression=compression, use_dictionary=dictionary, write_statistics=True) as writer:
+    with pq.ParquetWriter(tmp, schema, compression=compression, use_dictionary=dictionary, write_statistics=True,
+                          write_page_checksum=True) as writer:
         for table in row_groups:
             writer.write_table(table, row_group_size=max(table.num_rows, 1))
     _fsync_replace(tmp, path)

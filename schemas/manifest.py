@@ -80,14 +80,36 @@ def read_manifest(folder: str | os.PathLike) -> Manifest:
             f"{path}: no shard manifest. Expected a folder written by `lcps-prep` (it writes "
             f"{MANIFEST_NAME} last, so an interrupted run has none: re-run the same command to resume)."
         )
-    data = json.loads(path.read_text())
+    try:
+        data = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc}); the manifest is damaged: re-run the same `lcps-prep` "
+                         f"command to rewrite it.") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object, found {type(data).__name__}; re-run `lcps-prep`.")
     check_schema_version(data.get("schema_version", "?"), str(path))
     names = {f.name for f in dataclasses.fields(Manifest)}
     required = {f.name for f in dataclasses.fields(Manifest) if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
     missing = sorted(required - data.keys())
     if missing:
         raise ValueError(f"{path}: manifest lacks keys {missing}; re-run `lcps-prep` to rewrite it.")
+    _check_types(data, path)
     return Manifest(**{k: v for k, v in data.items() if k in names})
+
+
+_TYPES = {"dataset": str, "scenes": list, "cameras": list, "classes": dict, "counts": dict, "shards": list,
+          "skipped": list, "created_by": dict}
+
+
+def _check_types(data: dict, path: Path) -> None:
+    """Refuse a manifest whose fields have the wrong JSON types (a hand edit, a foreign file)."""
+    for key, kind in _TYPES.items():
+        if not isinstance(data[key], kind):
+            raise ValueError(f"{path}: field {key!r} is {type(data[key]).__name__}, expected {kind.__name__}; "
+                             f"re-run `lcps-prep` to rewrite the manifest.")
+    for i, shard in enumerate(data["shards"]):
+        if not isinstance(shard, dict) or not isinstance(shard.get("name"), str):
+            raise ValueError(f"{path}: shards[{i}] is not an object with a 'name'; re-run `lcps-prep`.")
 
 
 __all__ = ["Manifest", "read_manifest", "write_manifest", "MANIFEST_NAME", "SCHEMA_VERSION"]

@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 
 from schemas.manifest import Manifest, read_manifest
 from schemas.tables import TABLES
+from schemas.verify import check_part_sizes, open_parquet, read_parquet, read_row_group
 
 _FRAME_TABLES = ("points", "alignment", "cameras")
 
@@ -82,11 +83,18 @@ class ShardReader:
     Raises (at construction):
         FileNotFoundError: no manifest, or a shard file the manifest lists is missing.
         schemas.SchemaVersionError: the folder was written with another schema major version.
+        schemas.verify.CorruptShardError: a part's size differs from the manifest's record, or a
+            frames part fails its checksums.
         ValueError: a file's columns differ from the schema.
+
+    Every read verifies the Parquet page checksums (schemas.verify); a corrupt page raises
+    CorruptShardError naming the file instead of returning different data. ``verify_pages=False``
+    turns that off for frame reads (benchmarks/load_bench.py --checksum-cost measures it).
     """
 
-    def __init__(self, folder: str | os.PathLike, max_open_files: int = 32) -> None:
+    def __init__(self, folder: str | os.PathLike, max_open_files: int = 32, verify_pages: bool = True) -> None:
         self.folder = Path(folder)
+        self._verify_pages = bool(verify_pages)
         self.manifest: Manifest = read_manifest(self.folder)
         self._max_open = max(1, int(max_open_files))
         self._files: OrderedDict[tuple[str, str], pq.ParquetFile] = OrderedDict()
@@ -98,7 +106,8 @@ class ShardReader:
                 f"{self.folder}: {len(missing)} shard file(s) listed in the manifest are missing, e.g. {missing[0]}. "
                 f"Re-run the same `lcps-prep` command to rewrite them."
             )
-        parts = [self._checked(pq.read_table(self._path("frames", s["name"])), "frames", s["name"]) for s in self.manifest.shards]
+        check_part_sizes(self.folder, self.manifest.shards)
+        parts = [self._checked(read_parquet(self._path("frames", s["name"])), "frames", s["name"]) for s in self.manifest.shards]
         self.frames: pa.Table = pa.concat_tables(parts) if parts else TABLES["frames"].empty_table()
         self._index = {tok: i for i, tok in enumerate(self.frames.column("lidar_token").to_pylist())}
         self._shard = self.frames.column("shard").to_pylist()
@@ -124,7 +133,7 @@ class ShardReader:
         if key in self._files:
             self._files.move_to_end(key)
             return self._files[key]
-        f = pq.ParquetFile(self._path(table, shard))
+        f = open_parquet(self._path(table, shard), self._verify_pages)
         self._checked(f.schema_arrow, table, shard)
         self._files[key] = f
         if len(self._files) > self._max_open:
@@ -151,7 +160,8 @@ class ShardReader:
         if table not in _FRAME_TABLES:
             raise ValueError(f"table must be one of {_FRAME_TABLES}, got {table!r}.")
         i = self.index_of(frame)
-        return self._file(table, self._shard[i]).read_row_group(self._row_group[i], columns=columns)
+        shard = self._shard[i]
+        return read_row_group(self._file(table, shard), self._path(table, shard), self._row_group[i], columns=columns)
 
     def frame(self, frame: int | str) -> FrameData:
         """All stored data of one frame, by position or LiDAR token."""

@@ -1,0 +1,68 @@
+"""One-line errors for every CLI: a failure is a message on stderr and exit status 1, never a traceback.
+
+Each command body runs inside ``user_errors("lcps-xxx")``. Known failures are written so that their
+message names the file or value (the libraries raise them that way); a full disk becomes one line
+naming the path and the free space left. Anything else is still one line (type and message) so a
+user never sees a traceback; set ``LCPS_DEBUG=1`` to get the traceback instead.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import typer
+
+
+def _free_space(path: str | None) -> str:
+    """Free bytes on the file system of ``path`` (or of its nearest existing parent), for messages."""
+    if not path:
+        return "unknown"
+    p = Path(path)
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    try:
+        free = shutil.disk_usage(p).free
+    except OSError:
+        return "unknown"
+    return f"{free / 2**20:.1f} MiB"
+
+
+def describe(exc: BaseException) -> str:
+    """The one-line message of ``exc``: ENOSPC names the path and free space; others keep their text."""
+    if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
+        where = exc.filename or getattr(exc, "lcps_path", None)
+        need = getattr(exc, "lcps_needed", None)
+        needed = f", about {need / 2**20:.1f} MiB more needed" if need else ""
+        return (f"{where or 'output'}: no space left on the device ({_free_space(where)} free{needed}); "
+                f"free some space or write elsewhere, then run the command again.")
+    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in str(exc):
+        return f"{exc.filename}: {exc.strerror or exc}"
+    if isinstance(exc, KeyError) and exc.args:
+        return str(exc.args[0])
+    text = str(exc).strip().splitlines()
+    first = text[0] if text else ""
+    if isinstance(exc, (ValueError, OSError)) and first:
+        return first if len(text) == 1 else " ".join(line.strip() for line in text)
+    return f"{type(exc).__name__}: {' '.join(line.strip() for line in text)}" if first else type(exc).__name__
+
+
+@contextmanager
+def user_errors(prog: str) -> Iterator[None]:
+    """Turn any Exception raised inside into ``prog: error: <one line>`` on stderr and exit code 1."""
+    try:
+        yield
+    except typer.Exit:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the CLI boundary: every failure is one line
+        if os.environ.get("LCPS_DEBUG"):
+            raise
+        typer.echo(f"{prog}: error: {describe(exc)}", err=True)
+        raise typer.Exit(code=1) from None
+
+
+__all__ = ["describe", "user_errors"]
