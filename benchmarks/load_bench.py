@@ -157,14 +157,23 @@ def checksum_cost(shards: Path, repeat: int) -> None:
                     reader.read_table(table, i)
             return len(reader) / (time.perf_counter() - start)
 
-    one_pass(True)  # warm the file cache
-    best = {True: 0.0, False: 0.0}
-    for _ in range(max(3, repeat * 3)):
-        for verify in (False, True):
-            best[verify] = max(best[verify], one_pass(verify))
-    cost = 100.0 * (best[False] / best[True] - 1.0)
-    print(f"row-group reads, page checksums off: {best[False]:8.1f} frames/s")
-    print(f"row-group reads, page checksums on:  {best[True]:8.1f} frames/s  (verification costs {cost:+.1f} % read time)")
+    def loader_pass(verify: bool) -> float:
+        dataset = ShardDataset(shards, load_images=True)
+        dataset._reader = ShardReader(shards, verify_pages=verify)  # the training read path, switch flipped
+        start = time.perf_counter()
+        for i in range(len(dataset)):
+            collate_frames([dataset[i]])
+        return len(dataset) / (time.perf_counter() - start)
+
+    for name, run in (("row-group reads (3 tables)", one_pass), ("ShardDataset frames + JPEG decode", loader_pass)):
+        run(True)  # warm the file cache
+        best = {True: 0.0, False: 0.0}
+        for _ in range(max(3, repeat * 3)):
+            for verify in (False, True):
+                best[verify] = max(best[verify], run(verify))
+        cost = 100.0 * (best[False] / best[True] - 1.0)
+        print(f"{name}, page checksums off: {best[False]:8.1f} frames/s")
+        print(f"{name}, page checksums on:  {best[True]:8.1f} frames/s  (verification costs {cost:+.1f} % time)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,13 +20,22 @@ from cli.errors import user_errors
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Evaluate panoptic predictions (PQ, SQ, RQ, mIoU).")
 
 
-def _report(result, out: Optional[Path]) -> None:
+def _report(result, out: Optional[Path], evaluated: dict, lidarseg: Optional[dict] = None) -> None:
+    """Print the table(s); write metrics.json (atomically) with what was evaluated (``evaluated``)."""
     from lcps_model.metrics import format_table
+    from lcps_model.metrics.lidarseg import format_lidarseg
+    from schemas.atomic import write_text_atomic
 
     typer.echo(format_table(result))
+    if lidarseg is not None:
+        typer.echo(format_lidarseg(lidarseg))
+    if evaluated.get("partial"):
+        typer.echo(f"lcps-eval: warning: {evaluated['partial']}", err=True)
     if out is not None:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result.to_json_dict(), indent=2, sort_keys=True) + "\n")
+        data = {**result.to_json_dict(), "evaluated": evaluated}
+        if lidarseg is not None:
+            data["lidarseg"] = lidarseg
+        write_text_atomic(out, json.dumps(data, indent=2, sort_keys=True) + "\n")
         typer.echo(f"metrics written to {out}", err=True)
 
 
@@ -44,6 +53,7 @@ def shards(
     """Run a checkpoint over a shard folder, post-process, and print the per-class PQ table."""
     from lcps_model.data import ShardDataset
     from lcps_model.evaluate import evaluate_dataset
+    from lcps_model.camera_check import check_cameras
     from lcps_model.train.checkpoint import load_model
     from lcps_model.train.config import TrainConfig
     from lcps_model.train.distributed import resolve_device
@@ -55,54 +65,76 @@ def shards(
         if dataset.manifest.classes["names"] != state["classes"]["names"]:
             raise ValueError(f"{folder}: class names differ from those {checkpoint} was trained on "
                              f"({len(state['classes']['names'])} classes).")
+        check_cameras(state, dataset.manifest, net.cfg.uses_images, folder, checkpoint)
         post = TrainConfig.from_dict(state["train_config"]).postprocess
         result = evaluate_dataset(net, dataset, dev, post, batch_size, workers, max_frames, progress)
-    _report(result, out)
+        _report(result, out, {"source": "shards", "shards": str(folder.resolve()), "checkpoint": str(checkpoint.resolve()),
+                              "split": dataset.manifest.split, "frames": result.num_frames,
+                              "split_partial": dataset.manifest.extra.get("split_partial")})
 
 
 @app.command()
 def nuscenes(
-    root: Path = typer.Option(..., help="nuScenes root (holds <version>/, samples/, panoptic/)."),
+    root: Path = typer.Option(..., help="nuScenes root (holds <version>/, samples/LIDAR_TOP, panoptic/, lidarseg/)."),
     version: str = typer.Option(..., help="version folder, e.g. v1.0-trainval."),
     eval_set: str = typer.Option(..., "--eval-set", help="official split whose scenes are evaluated, e.g. val."),
-    predictions: Path = typer.Option(..., help="submission folder: panoptic/<eval_set>/<lidar_token>_panoptic.npz."),
+    predictions: Path = typer.Option(..., help="submission folder: panoptic/<eval_set>/<lidar_token>_panoptic.npz "
+                                     "(and lidarseg/<eval_set>/<lidar_token>_lidarseg.bin, scored when present)."),
     out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here."),
     min_points: int = typer.Option(15, "--min-points", min=0, help="segments below this size are not FP / FN."),
+    allow_partial_split: bool = typer.Option(False, "--allow-partial-split",
+                                             help="score an eval set whose scenes are not all in this version (recorded)."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
-    """Evaluate a nuScenes panoptic submission folder against the dataset's panoptic ground truth."""
+    """Evaluate a nuScenes submission folder (panoptic PQ, and lidarseg mIoU when its files are there).
+
+    Reads only the LiDAR files and labels (no camera file is needed)."""
     from tqdm import tqdm
 
     from lcps_model.data.labels import LabelMapper
     from lcps_model.evaluate import read_panoptic_submission
+    from lcps_model.export.check import check_submission_folder
+    from lcps_model.export.commit import check_eval_set_name
+    from lcps_model.export.nuscenes import read_lidarseg_submission
     from lcps_model.metrics import PanopticEvaluator
+    from lcps_model.metrics.lidarseg import LidarsegEvaluator
     from lcps_prep.nuscenes.reader import NuScenesReader
+    from lcps_prep.nuscenes.splits import split_scenes
     from schemas.classes import nuscenes_class_info
 
     with user_errors("lcps-eval"):
-        pred_dir = predictions / "panoptic" / eval_set
-        if not pred_dir.is_dir():
-            raise FileNotFoundError(f"{pred_dir}: no prediction folder; expected "
-                                    f"<predictions>/panoptic/{eval_set}/<lidar_token>_panoptic.npz files.")
-        meta = predictions / eval_set / "submission.json"
-        if not meta.is_file() or "meta" not in json.loads(meta.read_text()):
-            raise FileNotFoundError(f"{meta}: missing or without a 'meta' block; the benchmark needs it "
-                                    f"(see SPEC §9 for its content).")
+        check_eval_set_name(eval_set)
         reader = NuScenesReader(root, version)
         if not reader.has_panoptic:
             raise FileNotFoundError(f"{root / version}: no panoptic.json; ground truth is needed (not v1.0-test).")
+        scenes = reader.select_scenes(split=eval_set, allow_partial=allow_partial_split)
+        refs = reader.keyframes(scenes)
+        tokens = [r.lidar_token for r in refs]
+        identity = check_submission_folder(predictions, eval_set, tokens)
+        pan_dir = predictions / "panoptic" / eval_set
+        seg_dir = predictions / "lidarseg" / eval_set
+        score_seg = seg_dir.is_dir() and reader.has_lidarseg
         classes = nuscenes_class_info()
         mapper = LabelMapper.from_classes(classes)
         evaluator = PanopticEvaluator.from_class_info(classes, min_points=min_points)
-        refs = reader.keyframes(reader.select_scenes(split=eval_set))
-        for ref in tqdm(refs, desc="eval", unit="frame", disable=not progress):
-            frame = reader.load_frame(ref.lidar_token)
-            gt_sem, gt_inst = mapper.map_nuscenes(frame.panoptic, None, ref.lidar_token)
-            sem, inst = read_panoptic_submission(pred_dir / f"{ref.lidar_token}_panoptic.npz", len(frame.points),
-                                                 len(classes["names"]))
+        seg_eval = LidarsegEvaluator(classes["names"], int(classes["ignore_index"]))
+        for token in tqdm(tokens, desc="eval", unit="frame", disable=not progress):
+            points, lidarseg, panoptic = reader.load_lidar_labels(token)
+            gt_sem, gt_inst = mapper.map_nuscenes(panoptic, None, token)
+            sem, inst = read_panoptic_submission(pan_dir / f"{token}_panoptic.npz", len(points), len(classes["names"]))
             evaluator.update(sem, inst, gt_sem, gt_inst)
+            if score_seg:
+                seg_path = seg_dir / f"{token}_lidarseg.bin"
+                seg_gt, _ = mapper.map_nuscenes(None, lidarseg, token)
+                seg_eval.update(read_lidarseg_submission(seg_path, len(points)), seg_gt, str(seg_path))
         result = evaluator.compute()
-    _report(result, out)
+        in_split = len(split_scenes(eval_set))
+        partial = None if len(scenes) == in_split else \
+            f"eval set {eval_set!r}: {len(scenes)} of its {in_split} scenes are in {root / version}; the scores cover those only."
+        evaluated = {"source": str(predictions.resolve()), "dataset_root": str(Path(root).resolve()), "version": version,
+                     "eval_set": eval_set, "frames": len(tokens), "scenes": len(scenes), "scenes_in_eval_set": in_split,
+                     "partial": partial, "model": identity}
+        _report(result, out, evaluated, seg_eval.compute() if score_seg else None)
 
 
 @app.command()
@@ -117,6 +149,7 @@ def semantickitti(
     """Evaluate SemanticKITTI prediction files against the dataset labels (learning map, 19 classes + ignore)."""
     from tqdm import tqdm
 
+    from lcps_model.export.check import check_kitti_folder
     from lcps_model.export.semantickitti import kitti_eval_labels, learning_lut, read_kitti_label_file, split_token
     from lcps_model.metrics import PanopticEvaluator
     from lcps_prep.semantickitti import SemanticKittiReader, read_labels, read_scan, sequence_name
@@ -130,6 +163,7 @@ def semantickitti(
         if unlabelled:
             raise FileNotFoundError(f"{reader.sequences_dir}: sequences {unlabelled} have no labels/ folder; "
                                     f"ground truth is needed (test sequences 11-21 have none).")
+        identity = check_kitti_folder(predictions, [r.lidar_token for r in refs])
         classes = semantickitti_class_info()
         lut = learning_lut(classes)
         evaluator = PanopticEvaluator.from_class_info(classes, min_points=min_points)
@@ -143,7 +177,8 @@ def semantickitti(
             sem, inst = kitti_eval_labels(read_kitti_label_file(pred_path, num_points), lut, str(pred_path))
             evaluator.update(sem, inst, gt_sem, gt_inst)
         result = evaluator.compute()
-    _report(result, out)
+        _report(result, out, {"source": str(predictions.resolve()), "dataset_root": str(Path(root).resolve()),
+                              "sequences": names, "frames": len(refs), "model": identity})
 
 
 def main() -> None:

@@ -24,6 +24,8 @@ def nuscenes(
     out: Path = typer.Option(..., help="output shard folder (resumed when it holds a run of the same config)."),
     split: Optional[str] = typer.Option(None, help="official split, e.g. train, val, mini_train."),
     scenes: Optional[list[str]] = typer.Option(None, help="explicit scene names (repeat the option); instead of --split."),
+    allow_partial_split: bool = typer.Option(False, "--allow-partial-split",
+                                             help="accept a split whose scenes are not all present (manifest records it as partial)."),
     workers: int = typer.Option(1, min=1, help="worker processes; the output does not depend on it."),
     image_scale: float = typer.Option(0.4, help="stored image size = round(original * scale)."),
     min_depth: float = typer.Option(1.0, help="metres; pairs need camera depth > min_depth."),
@@ -44,7 +46,7 @@ def nuscenes(
             dataset="nuscenes", root=str(root), version=version, split=split,
             scenes=tuple(scenes) if scenes else None, image_scale=image_scale, min_depth=min_depth,
             compensation=not no_compensation, on_error=on_error, frames_per_shard=frames_per_shard,
-            jpeg_quality=jpeg_quality, fast_decode=fast_decode,
+            jpeg_quality=jpeg_quality, fast_decode=fast_decode, allow_partial_split=allow_partial_split,
         )
         result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress)
     typer.echo(format_summary(result.manifest, result.seconds, result.shards_written, result.shards_reused), err=True)
@@ -66,6 +68,8 @@ def semantickitti(
     out: Path = typer.Option(..., help="output shard folder (resumed when it holds a run of the same config)."),
     split: Optional[str] = typer.Option(None, help="official split: train (00-07, 09, 10), val (08), test (11-21)."),
     sequences: Optional[list[str]] = typer.Option(None, help="sequence names, e.g. 08 (repeat or comma-separate); instead of --split."),
+    allow_partial_split: bool = typer.Option(False, "--allow-partial-split",
+                                             help="accept a split whose scenes are not all present (manifest records it as partial)."),
     workers: int = typer.Option(1, min=1, help="worker processes; the output does not depend on it."),
     image_scale: float = typer.Option(1.0, help="stored image size = round(original * scale); 1.0 keeps 1241x376."),
     min_depth: float = typer.Option(0.0, help="metres; pairs need camera depth > min_depth (SPEC §3: > 0)."),
@@ -83,6 +87,7 @@ def semantickitti(
         config = PrepConfig.preset(
             "semantickitti", root=str(root), split=split, scenes=_sequence_list(sequences), image_scale=image_scale,
             min_depth=min_depth, on_error=on_error, frames_per_shard=frames_per_shard, jpeg_quality=jpeg_quality,
+            allow_partial_split=allow_partial_split,
         )
         result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress)
     typer.echo(format_summary(result.manifest, result.seconds, result.shards_written, result.shards_reused), err=True)

@@ -14,7 +14,6 @@ Examples::
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 from pathlib import Path
@@ -67,13 +66,15 @@ def train(
     workers: Optional[int] = typer.Option(None, min=0, help="DataLoader workers (results do not depend on it)."),
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     resume: bool = typer.Option(False, "--resume", help="continue the run in --out from its last.pt."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="a fresh run may replace an earlier run's files in --out."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="config override key=value (repeatable), e.g. augment.flip_x_prob=0."),
     stop_after: Optional[int] = typer.Option(None, "--stop-after", min=1, help="stop (resumably) after this many total steps."),
     progress: bool = typer.Option(True, help="tqdm progress bars (rank 0)."),
 ) -> None:
     """Train; writes config.json, metrics.jsonl, last.pt and best.pt (by validation PQ) into the run folder."""
     from lcps_model.config import model_preset
-    from lcps_model.train import NonFiniteLossError, TrainConfig, apply_overrides, train as run_training, train_preset
+    from lcps_model.train import TrainConfig, apply_overrides, train as run_training, train_preset
+    from lcps_model.train.run_folder import read_run_config
     from schemas.manifest import read_manifest
 
     if epochs is not None and max_steps is not None:
@@ -91,10 +92,7 @@ def train(
             if changed:
                 raise ValueError(f"{changed} cannot be combined with --resume: the run continues with its own "
                                  f"{out / 'config.json'}.")
-            saved = out / "config.json"
-            if not saved.is_file():
-                raise FileNotFoundError(f"{saved}: no run config; is {out} a run folder written by lcps-train?")
-            cfg = TrainConfig.from_dict(json.loads(saved.read_text())["train"])
+            cfg = TrainConfig.from_dict(read_run_config(out)["train"])
         else:
             if out is None:
                 if int(os.environ.get("WORLD_SIZE", "1")) > 1:
@@ -117,7 +115,7 @@ def train(
         if workers is not None:
             cfg = dataclasses.replace(cfg, workers=workers)
         result = run_training(cfg, shards, out, val_folder=val, resume=resume, device=device,
-                              stop_after_steps=stop_after, progress=progress)
+                              stop_after_steps=stop_after, progress=progress, overwrite=overwrite)
     if int(os.environ.get("RANK", "0")) == 0:
         best = "-" if result.best_pq is None else f"{100 * result.best_pq:.2f}"
         typer.echo(f"steps {result.step}, epochs {result.epoch}, best val PQ {best}", err=True)

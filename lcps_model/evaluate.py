@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -160,7 +161,7 @@ def read_panoptic_submission(path: Path, num_points: int, num_classes: int) -> t
         with np.load(path) as npz:
             keys = list(npz.files)
             data = npz["data"] if "data" in keys else None
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, AttributeError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, AttributeError, zlib.error) as exc:
         raise ValueError(f"{path}: not a readable .npz archive ({exc}).") from None
     if data is None:
         raise ValueError(f"{path}: expected key 'data', found {keys}; save with np.savez_compressed(path, data=...).")

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from lcps_model.data.labels import LabelMapper
+from schemas.atomic import write_bytes_atomic
 from schemas.reader import FrameData
 
 _CLASS_RGB = {
@@ -226,13 +227,13 @@ def write_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:
     """Write an RGB uint8 image as PNG (folders created).
 
     Raises:
-        OSError: cv2 could not write the file.
+        OSError: the file could not be written (encoded in memory, then written atomically).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[:, :, ::-1])):
-        raise OSError(f"{path}: cv2.imwrite failed; check the folder is writable.")
-    return path
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]))
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed for an image of shape {rgb.shape}.")
+    return write_bytes_atomic(path, png.tobytes())
 
 
 def render_frame(frame: FrameData, panoptic_class: np.ndarray, instance: np.ndarray, semantic: np.ndarray,

@@ -45,6 +45,8 @@ class PrepConfig:
             2x downscale, itself an area filter) before the INTER_AREA resize: about 2x faster image
             stage than a full-size decode, whose pixels differ by JPEG rounding only. On by default
             because the image codec dominates prep time; False gives the full-size decode.
+        allow_partial_split: accept a split some of whose scenes are not in the dataset (by default
+            refused); the manifest then records the split as partial (``extra.split_partial``).
     """
 
     dataset: str = "nuscenes"
@@ -59,6 +61,7 @@ class PrepConfig:
     frames_per_shard: int = 16
     jpeg_quality: int = 90
     fast_decode: bool = True
+    allow_partial_split: bool = False
 
     def __post_init__(self) -> None:
         if self.dataset not in DATASETS:
@@ -105,10 +108,12 @@ class PrepConfig:
     def identity(self) -> dict[str, Any]:
         """The fields an existing output must match to be resumed.
 
-        ``on_error`` is excluded so a run that failed can be resumed with ``--on-error skip``.
+        ``on_error`` is excluded so a run that failed can be resumed with ``--on-error skip``, and
+        ``allow_partial_split`` because it changes no output byte beyond the manifest's note.
         """
         d = self.to_dict()
         d.pop("on_error")
+        d.pop("allow_partial_split")
         return d
 
     @classmethod

@@ -11,6 +11,7 @@ import numpy as np
 from lcps_prep.errors import PrepError
 from lcps_prep.images import decode_jpeg_rgb
 from schemas.labelmaps import point_classes
+from schemas.atomic import write_bytes_atomic
 from schemas.reader import FrameData, ShardReader
 
 NUSCENES_GRID = (("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT"), ("CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT"))
@@ -104,13 +105,19 @@ def render_overlay(folder: str | os.PathLike, frame: int | str) -> np.ndarray:
 
 
 def write_overlay(folder: str | os.PathLike, frame: int | str, out: str | os.PathLike) -> Path:
-    """render_overlay saved as a PNG at ``out`` (parent folders created)."""
-    image = render_overlay(folder, frame)
+    """render_overlay saved as a PNG at ``out`` (parent folders created; written atomically).
+
+    Raises:
+        PrepError: ``out`` does not end in .png (checked before any reading), encoding failed.
+    """
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out), cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
-        raise PrepError(f"{out}: could not write the PNG (check the extension is .png and the folder is writable).")
-    return out
+    if out.suffix.lower() != ".png":
+        raise PrepError(f"--out {out}: the overlay is a PNG image; give a file name ending in .png.")
+    image = render_overlay(folder, frame)
+    ok, png = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise PrepError(f"{out}: PNG encoding failed for an image of shape {image.shape}.")
+    return write_bytes_atomic(out, png.tobytes())
 
 
 __all__ = ["NUSCENES_GRID", "MAX_DEPTH", "class_palette", "depth_colours", "render_overlay", "write_overlay"]

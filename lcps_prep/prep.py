@@ -8,12 +8,15 @@ an interrupted one (see shard_writer for the completion records).
 
 from __future__ import annotations
 
+import dataclasses
+import fcntl
 import json
 import multiprocessing as mp
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Iterator, Protocol, Sequence
 
 import cv2
 from tqdm import tqdm
@@ -134,7 +137,11 @@ def _prepare_output(out: Path, config: PrepConfig, plans: Sequence[ShardPlan]) -
     """Create the folder or check that it belongs to a run with the same config; drop stale files."""
     record = out / PROGRESS_DIR / CONFIG_RECORD
     if record.is_file():
-        old = json.loads(record.read_text())
+        try:
+            old = json.loads(record.read_text())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise PrepError(f"{record}: not valid JSON ({exc}); the run record is damaged: remove {out} "
+                            f"and prep again.") from None
         new = config.identity()
         if old != new:
             diff = {k: (old.get(k), new.get(k)) for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)}
@@ -142,7 +149,7 @@ def _prepare_output(out: Path, config: PrepConfig, plans: Sequence[ShardPlan]) -
                 f"{out}: already holds shards written with a different config ({', '.join(f'{k}: {a!r} there, {b!r} now' for k, (a, b) in diff.items())}). "
                 f"Re-run with the original options to resume, or choose a new --out folder."
             )
-    elif out.exists() and any(out.iterdir()):
+    elif out.exists() and any(p.name != PROGRESS_DIR for p in out.iterdir()):
         raise PrepError(f"{out}: exists, is not empty and is not an lcps-prep output (no {PROGRESS_DIR}/{CONFIG_RECORD}); choose an empty or new --out folder.")
     else:
         write_text_atomic(record, json.dumps(config.identity(), indent=2, sort_keys=True) + "\n")
@@ -186,11 +193,63 @@ def run_prep(
         raise PrepError(f"workers must be >= 1, got {workers}.")
     out = Path(out).absolute()
     reader = reader if reader is not None else open_reader(config)
-    scenes = reader.select_scenes(split=config.split, scenes=list(config.scenes) if config.scenes is not None else None)
+    scenes, partial = _select_scenes(reader, config)
     refs = reader.keyframes(scenes)
     if not refs:
         raise PrepError(f"{config.root}: the selected scenes {scenes} have no LiDAR keyframes; check --split/--scenes.")
     plans = plan_shards(refs, config.frames_per_shard)
+    if not (out / PROGRESS_DIR / CONFIG_RECORD).is_file() and out.exists() and any(out.iterdir()):
+        _prepare_output(out, config, plans)  # refuses a foreign non-empty folder before the lock touches it
+    with output_lock(out):
+        return _run_locked(config, out, reader, scenes, partial, plans, workers, command, progress, t0)
+
+
+def _select_scenes(reader: FrameReader, config: PrepConfig) -> tuple[list[str], dict | None]:
+    """The scenes of ``config`` and, for a partial split, what the manifest records about it."""
+    wanted = list(config.scenes) if config.scenes is not None else None
+    try:
+        return reader.select_scenes(split=config.split, scenes=wanted), None
+    except PrepError:
+        if not (config.allow_partial_split and config.split is not None and wanted is None):
+            raise
+    scenes = reader.select_scenes(split=config.split, scenes=None, allow_partial=True)
+    total = _split_size(config)
+    return scenes, {"split": config.split, "scenes_present": len(scenes), "scenes_in_split": total}
+
+
+def _split_size(config: PrepConfig) -> int | None:
+    if config.dataset == "nuscenes":
+        from lcps_prep.nuscenes.splits import load_splits
+
+        return len(load_splits().get(config.split, ()))
+    from lcps_prep.semantickitti.reader import SPLITS
+
+    return len(SPLITS.get(config.split, ()))
+
+
+@contextmanager
+def output_lock(out: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``out`` (``OUT/_progress/.lock``) so two preps never write one folder.
+
+    Raises:
+        PrepError: another process holds it.
+    """
+    (out / PROGRESS_DIR).mkdir(parents=True, exist_ok=True)
+    handle = open(out / PROGRESS_DIR / ".lock", "a+")
+    try:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise PrepError(f"{out}: another lcps-prep is writing this folder (it holds {out / PROGRESS_DIR / '.lock'}); "
+                            f"wait for it to finish or choose another --out.") from None
+        yield
+    finally:
+        handle.close()
+
+
+def _run_locked(config: PrepConfig, out: Path, reader: FrameReader, scenes: list[str], partial: dict | None,
+                plans: Sequence[ShardPlan], workers: int, command: Sequence[str], progress: bool,
+                t0: float) -> PrepResult:
     _prepare_output(out, config, plans)
 
     records: dict[str, dict] = {}
@@ -203,7 +262,7 @@ def run_prep(
             (out / MANIFEST_NAME).unlink(missing_ok=True)
     todo = [p for p in plans if p.name not in records]
     reused = len(records)
-    bar = tqdm(total=len(refs), initial=len(refs) - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep", disable=not progress)
+    bar = tqdm(total=sum(len(p.frames) for p in plans), initial=sum(len(p.frames) for p in plans) - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep", disable=not progress)
     try:
         if workers == 1 or len(todo) <= 1:
             for plan in todo:
@@ -226,6 +285,8 @@ def run_prep(
         bar.close()
 
     manifest = build_manifest(config, reader, scenes, [records[p.name] for p in plans], list(command))
+    if partial is not None:
+        manifest = dataclasses.replace(manifest, extra={**manifest.extra, "split_partial": partial})
     write_manifest(manifest, out)
     return PrepResult(out=out, manifest=manifest, seconds=time.perf_counter() - t0, shards_written=len(todo), shards_reused=reused)
 

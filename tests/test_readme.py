@@ -25,7 +25,7 @@ def test_readme_notebook_example_runs(tmp_path: Path, fake_nuscenes, capsys: pyt
     pytest.importorskip("pandas")
     root = fake_nuscenes(scenes=(("scene-0061", 2),))
     out = tmp_path / "shards"
-    result = CliRunner().invoke(app, ["nuscenes", "--root", str(root), "--out", str(out), "--split", "mini_train",
+    result = CliRunner().invoke(app, ["nuscenes", "--root", str(root), "--out", str(out), "--split", "mini_train", "--allow-partial-split",
                                       "--no-progress"])
     assert result.exit_code == 0, result.output
     code = _notebook_block().replace('Path("demo_out/shards/train")', f"Path({str(out)!r})")

@@ -13,11 +13,14 @@ upload drop ``task`` (``task=None``; the panoptic evaluator then defaults to "se
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from pathlib import Path
 
 import numpy as np
+
+from schemas.atomic import write_bytes_atomic, write_text_atomic
 
 INSTANCE_LIMIT = 1000
 """nuScenes panoptic values are ``class * 1000 + instance``: instance ids must stay below 1000."""
@@ -152,14 +155,16 @@ class NuScenesSubmission:
             raise ValueError(f"{token}: lidarseg has {seg.shape[0]} points, panoptic {pan.shape[0]}.")
         seg_path = self.lidarseg_dir / f"{token}_lidarseg.bin"
         pan_path = self.panoptic_dir / f"{token}_panoptic.npz"
-        seg.tofile(seg_path)
-        np.savez_compressed(pan_path, data=pan)
+        write_bytes_atomic(seg_path, seg.tobytes())
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, data=pan)
+        write_bytes_atomic(pan_path, buffer.getbuffer())
         self.frames += 1
         return seg_path, pan_path
 
     def finish(self) -> Path:
         """Write ``out/<eval_set>/submission.json``; returns its path."""
-        self.meta_path.write_text(json.dumps(submission_meta(self.use_camera, self.task), indent=2) + "\n")
+        write_text_atomic(self.meta_path, json.dumps(submission_meta(self.use_camera, self.task), indent=2) + "\n")
         return self.meta_path
 
 

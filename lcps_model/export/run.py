@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
+from lcps_model.export.commit import IDENTITY_NAME, check_eval_set_name, commit, file_sha256, staging_dir
 from lcps_model.export.nuscenes import NuScenesSubmission
 from lcps_model.export.semantickitti import KittiSubmission
 from lcps_model.predict import iterate_predictions, load_for_inference, open_dataset
 from lcps_model.render import BevView, render_frame
+from schemas.atomic import write_text_atomic
 from schemas.reader import ShardReader
 
 FORMATS = ("nuscenes", "semantickitti")
@@ -31,6 +35,7 @@ class ExportSummary:
         seconds: wall time of the prediction loop (model load excluded).
         uses_camera: the model reads images.
         pictures: PNG files written by ``render``.
+        tokens: the frames written, in order.
     """
 
     out: Path
@@ -41,6 +46,7 @@ class ExportSummary:
     seconds: float = 0.0
     uses_camera: bool = False
     pictures: list[Path] = field(default_factory=list)
+    tokens: list[str] = field(default_factory=list)
 
     def format_text(self) -> str:
         """Human-readable summary (several lines)."""
@@ -65,7 +71,11 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
     Args:
         checkpoint: ``last.pt`` / ``best.pt`` of ``lcps-train``.
         shards: shard folder (labelled or not).
-        out: output root (created; existing files of the same frames are replaced).
+        out: output root (created). Files are staged in ``out/.lcps-predict-<pid>.tmp`` and moved into
+            place only when every frame is written (lcps_model.export.commit): the eval set's folders
+            (SemanticKITTI: the predicted sequences' folders) are replaced as a whole, the marker file
+            (``<eval_set>/submission.json`` / ``lcps_predict.json``) last; ``lcps_predict.json`` records
+            the frames and the checkpoint (path, sha256).
         fmt: "nuscenes" or "semantickitti"; default the manifest's dataset.
         eval_set: nuScenes eval set folder name; default the manifest's split.
         batch_size, workers: loader settings (the files do not depend on them).
@@ -92,36 +102,77 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
     if fmt != source:
         raise ValueError(f"{shards}: shards hold {source} classes, so they cannot be written as {fmt} files; "
                          f"pass --format {source}.")
-    classes = manifest.classes
+    if model.uses_camera and (not manifest.cameras or int(manifest.counts.get("pairs", 1)) == 0):
+        raise ValueError(f"{shards}: holds no camera images / point-pixel pairs, but {checkpoint} is a fusion model "
+                         f"that needs them.")
     out = Path(out)
     if fmt == "nuscenes":
         eval_set = eval_set or manifest.split
         if not eval_set:
             raise ValueError(f"{shards}: the shards were prepped from an explicit scene list (no split in the manifest); "
                              f"pass --eval-set NAME (e.g. val, test, mini_val).")
-        writer = NuScenesSubmission(out, eval_set, model.things, len(classes["names"]), model.uses_camera,
-                                    model.ignore_index, task=meta_task)
+        check_eval_set_name(eval_set)
     else:
         eval_set = None
-        writer = KittiSubmission(out, classes)
-    summary = ExportSummary(out=out, format=fmt, eval_set=eval_set, uses_camera=model.uses_camera)
+    stage = staging_dir(out)
+    try:
+        summary = _predict_into(stage, model, dataset, fmt, eval_set, batch_size, device, render, workers, view,
+                                meta_task, progress, shards)
+        tokens = summary.tokens
+        identity = {"format": fmt, "eval_set": eval_set, "checkpoint": str(Path(checkpoint).resolve()),
+                    "checkpoint_sha256": file_sha256(Path(checkpoint)), "shards": str(Path(shards).resolve()),
+                    "uses_camera": model.uses_camera, "frames": tokens}
+        if fmt == "nuscenes":
+            write_text_atomic(stage / eval_set / IDENTITY_NAME, json.dumps(identity, indent=2) + "\n")
+            parts = [f"panoptic/{eval_set}", f"lidarseg/{eval_set}", f"{eval_set}/{IDENTITY_NAME}"]
+            marker = f"{eval_set}/submission.json"
+        else:
+            write_text_atomic(stage / IDENTITY_NAME, json.dumps(identity, indent=2) + "\n")
+            parts = sorted({f"sequences/{t.split('_')[0]}/predictions" for t in tokens})
+            marker = IDENTITY_NAME
+        if summary.pictures:
+            parts.append("render")
+        commit(stage, out, parts, marker)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    summary.out = out
+    summary.pictures = [out / "render" / p.name for p in summary.pictures]
+    return summary
+
+
+def _predict_into(stage: Path, model, dataset, fmt: str, eval_set: str | None, batch_size: int, device: torch.device,
+                  render: int, workers: int, view: BevView, meta_task: str | None, progress: bool,
+                  shards: str | os.PathLike) -> ExportSummary:
+    """Write every frame's files (and pictures) under ``stage``; the summary lists the tokens written."""
+    classes = dataset.manifest.classes
+    if fmt == "nuscenes":
+        writer = NuScenesSubmission(stage, eval_set, model.things, len(classes["names"]), model.uses_camera,
+                                    model.ignore_index, task=meta_task)
+    else:
+        writer = KittiSubmission(stage, classes)
+    summary = ExportSummary(out=stage, format=fmt, eval_set=eval_set, uses_camera=model.uses_camera)
     reader = ShardReader(shards) if render > 0 else None
     tic = time.perf_counter()
-    for pred in iterate_predictions(model, dataset, device, batch_size=batch_size, workers=workers, progress=progress):
+    try:
+        for pred in iterate_predictions(model, dataset, device, batch_size=batch_size, workers=workers,
+                                        progress=progress):
+            if fmt == "nuscenes":
+                writer.write(pred.token, pred.semantic, pred.panoptic_class, pred.instance)
+            else:
+                writer.write(pred.token, pred.panoptic_class, pred.instance)
+            summary.frames += 1
+            summary.points += pred.num_points
+            summary.tokens.append(pred.token)
+            if reader is not None and summary.frames <= render:
+                summary.pictures.extend(render_frame(reader.frame(pred.index), pred.panoptic_class, pred.instance,
+                                                     pred.semantic, classes, stage / "render", view))
         if fmt == "nuscenes":
-            writer.write(pred.token, pred.semantic, pred.panoptic_class, pred.instance)
-        else:
-            writer.write(pred.token, pred.panoptic_class, pred.instance)
-        summary.frames += 1
-        summary.points += pred.num_points
-        if reader is not None and summary.frames <= render:
-            summary.pictures.extend(render_frame(reader.frame(pred.index), pred.panoptic_class, pred.instance,
-                                                 pred.semantic, classes, out / "render", view))
-    if fmt == "nuscenes":
-        writer.finish()
+            writer.finish()
+    finally:
+        if reader is not None:
+            reader.close()
     summary.seconds = time.perf_counter() - tic
-    if reader is not None:
-        reader.close()
     return summary
 
 

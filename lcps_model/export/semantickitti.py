@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from schemas.atomic import write_bytes_atomic
+
 _UNMAPPED = -1
 _RAW_IDS = 1 << 16
 
@@ -156,8 +158,7 @@ class KittiSubmission:
     def write(self, token: str, panoptic_class: np.ndarray, instance: np.ndarray) -> Path:
         """Write one frame; arrays as in ``kitti_label_values``."""
         path = self.path(token)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        kitti_label_values(panoptic_class, instance, self.inverse, where=token).astype("<u4").tofile(path)
+        write_bytes_atomic(path, kitti_label_values(panoptic_class, instance, self.inverse, where=token).astype("<u4").tobytes())
         self.frames += 1
         return path
 

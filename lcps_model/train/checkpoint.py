@@ -9,6 +9,7 @@ generator: the FrameSampler draws both from generators seeded by (seed, epoch), 
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 from typing import Any
@@ -18,17 +19,20 @@ from torch import nn
 
 from lcps_model.config import GridConfig, ModelConfig
 from lcps_model.network import LCPSNet
+from schemas.atomic import write_bytes_atomic
 
 CHECKPOINT_FORMAT = 1
 
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
-    """Atomically write ``state`` (a dict of tensors / plain values) to ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save({"format": CHECKPOINT_FORMAT, **state}, tmp)
-    os.replace(tmp, path)
-    return path
+    """Atomically write ``state`` (a dict of tensors / plain values) to ``path``.
+
+    Serialised in memory first, so a full disk is a plain ``OSError(ENOSPC)`` naming ``path`` and the
+    bytes needed (schemas.atomic), the previous checkpoint stays intact and no temporary file is left.
+    """
+    buffer = io.BytesIO()
+    torch.save({"format": CHECKPOINT_FORMAT, **state}, buffer)
+    return write_bytes_atomic(path, buffer.getbuffer())
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -81,9 +85,13 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
         (LCPSNet on ``device``, the checkpoint dict).
     """
     state = load_checkpoint(path, map_location="cpu")
-    cfg = model_config_from_dict(state["model_config"])
-    net = LCPSNet(cfg)
-    net.load_state_dict(state["model"])
+    try:
+        cfg = model_config_from_dict(state["model_config"])
+        net = LCPSNet(cfg)
+        net.load_state_dict(state["model"])
+    except (KeyError, TypeError, RuntimeError) as exc:
+        raise ValueError(f"{path}: the checkpoint's weights do not fit its model config "
+                         f"({str(exc).splitlines()[0]}); was it written by this version of `lcps-train`?") from None
     return net.to(device).eval(), state
 
 

@@ -31,9 +31,11 @@ from lcps_model.network import LCPSNet
 from lcps_model.train.checkpoint import load_checkpoint, restore_rng_state, rng_state, save_checkpoint, unwrap
 from lcps_model.train.config import TrainConfig
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
+from lcps_model.train.run_folder import append_metrics, check_resume_shards, prepare_fresh_run, truncate_metrics
 from lcps_model.train.schedule import step_decay
 from lcps_model.train.step import forward_loss
 from lcps_model.train.warm_start import warm_start_from_file
+from schemas.atomic import write_text_atomic
 from schemas.manifest import read_manifest
 
 
@@ -66,7 +68,7 @@ class TrainResult:
 
 def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.PathLike,
           val_folder: str | os.PathLike | None = None, resume: bool = False, device: str = "auto",
-          stop_after_steps: int | None = None, progress: bool = True) -> TrainResult:
+          stop_after_steps: int | None = None, progress: bool = True, overwrite: bool = False) -> TrainResult:
     """Train LCPSNet on a shard folder (DDP when launched by torchrun).
 
     Args:
@@ -79,24 +81,26 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
         stop_after_steps: stop (and checkpoint) once this many total steps are done, leaving the
             run resumable; None runs to the end. The schedule still spans the whole run.
         progress: show tqdm bars (rank 0 only).
+        overwrite: a fresh run may replace the files of an earlier run in ``run_dir`` (otherwise refused).
 
     Raises:
         NonFiniteLossError: a step's loss is NaN / inf on any rank.
-        ValueError / FileNotFoundError: bad shards, config mismatch on resume, missing checkpoint.
+        ValueError / FileNotFoundError: bad shards, config or shard mismatch on resume, missing checkpoint.
+        FileExistsError: a fresh run into a folder holding an earlier run, without ``overwrite``.
     """
     run_dir = Path(run_dir)
     owns_group = not torch.distributed.is_initialized()
     ctx = init_distributed(device)
     try:
         return _train(cfg, Path(train_folder), run_dir, None if val_folder is None else Path(val_folder), resume,
-                      ctx, stop_after_steps, progress and ctx.is_main)
+                      ctx, stop_after_steps, progress and ctx.is_main, overwrite)
     finally:
         if owns_group:
             shutdown(ctx)
 
 
 def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path | None, resume: bool,
-           ctx: DistContext, stop_after_steps: int | None, progress: bool) -> TrainResult:
+           ctx: DistContext, stop_after_steps: int | None, progress: bool, overwrite: bool = False) -> TrainResult:
     classes = read_manifest(train_folder).classes
     model_cfg = cfg.model_config(classes)
     load_images = cfg.load_images or model_cfg.uses_images
@@ -129,7 +133,11 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     step = epoch = step_in_epoch = 0
     best_pq: float | None = None
     if resume:
+        check_resume_shards(run_dir, train_folder)
         state = load_checkpoint(run_dir / "last.pt", map_location=ctx.device)
+        if state.get("classes", {}).get("names") != classes["names"]:
+            raise ValueError(f"{run_dir / 'last.pt'}: trained on other classes than those of {train_folder}; resume "
+                             f"on the run's own shards.")
         # Worker count does not change results, so it may differ on resume.
         if {**state["train_config"], "workers": cfg.workers} != cfg.to_dict():
             raise ValueError(f"{run_dir / 'last.pt'}: the run was trained with another configuration; resume "
@@ -139,12 +147,11 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
         scheduler.load_state_dict(state["scheduler"])
         step, epoch, step_in_epoch, best_pq = state["step"], state["epoch"], state["step_in_epoch"], state["best_pq"]
         restore_rng_state(state["rng"])
+        if ctx.is_main:
+            truncate_metrics(run_dir / "metrics.jsonl", step)
     elif ctx.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        if (run_dir / "last.pt").exists():
-            raise FileExistsError(f"{run_dir}: already holds a run (last.pt); pass --resume to continue it "
-                                  f"or choose another --out folder.")
-        (run_dir / "config.json").write_text(json.dumps(resolved, indent=2, sort_keys=True) + "\n")
+        prepare_fresh_run(run_dir, overwrite)
+        write_text_atomic(run_dir / "config.json", json.dumps(resolved, indent=2, sort_keys=True) + "\n")
         if warm is not None and progress:
             tqdm.write(warm.summary())
 
@@ -152,7 +159,8 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
         return {"model": unwrap(net).state_dict(), "optimizer": optimizer.state_dict(),
                 "scheduler": scheduler.state_dict(), "step": step, "epoch": epoch, "step_in_epoch": step_in_epoch,
                 "best_pq": best_pq, "rng": rng_state(), "train_config": cfg.to_dict(),
-                "model_config": dataclasses.asdict(model_cfg), "classes": classes}
+                "model_config": dataclasses.asdict(model_cfg), "classes": classes,
+                "cameras": list(train_ds.manifest.cameras)}
 
     def checkpoint(name: str) -> None:
         if ctx.is_main:
@@ -161,8 +169,7 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
 
     def log(record: dict) -> None:
         if ctx.is_main:
-            with open(run_dir / "metrics.jsonl", "a") as f:
-                f.write(json.dumps(record, sort_keys=True) + "\n")
+            append_metrics(run_dir / "metrics.jsonl", record)
 
     def validate() -> None:
         nonlocal best_pq

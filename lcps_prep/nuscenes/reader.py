@@ -127,12 +127,14 @@ class NuScenesReader:
         """All scene names, in scene-table order."""
         return [rec["name"] for rec in self._scene.values()]
 
-    def select_scenes(self, split: str | None = None, scenes: Sequence[str] | None = None) -> list[str]:
+    def select_scenes(self, split: str | None = None, scenes: Sequence[str] | None = None,
+                      allow_partial: bool = False) -> list[str]:
         """Scene names to process, in scene-table order.
 
         Args:
             split: an official split (mini_train, mini_val, train, val, test) or None for all scenes.
             scenes: explicit scene names; with a split they must belong to it.
+            allow_partial: accept a split whose scenes are not all in this version.
 
         Returns:
             the selected scene names present in this version, scene-table order, no repeats.
@@ -141,7 +143,7 @@ class NuScenesReader:
             PrepError: unknown split; a requested scene absent from the dataset or outside the split;
                 a selection with no scene present.
         """
-        return choose_scenes(self.scene_names, split, scenes, where=f"{self._paths['scene']}")
+        return choose_scenes(self.scene_names, split, scenes, where=f"{self._paths['scene']}", allow_partial=allow_partial)
 
     def keyframes(self, scene_names: Sequence[str]) -> list[FrameRef]:
         """LIDAR_TOP keyframes of the scenes: scenes in the given order, frames in time order.
@@ -224,6 +226,24 @@ class NuScenesReader:
             lidarseg=self._labels_of("lidarseg", lidar_token, len(points)),
             panoptic=self._labels_of("panoptic", lidar_token, len(points)),
         )
+
+    def load_lidar_labels(self, lidar_token: str) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The LiDAR points and labels of one keyframe, nothing else (no camera record or file is read:
+        scoring works where the camera JPEGs are absent).
+
+        Returns:
+            (points (N, 5) float32, lidarseg (N,) uint8 or None, panoptic (N,) uint16 or None).
+
+        Raises:
+            PrepError: unknown token, bad or missing LiDAR / label files.
+        """
+        sd = self._sd.get(lidar_token)
+        if sd is None or self._channel_of_calib[sd["calibrated_sensor_token"]] != LIDAR_CHANNEL:
+            raise PrepError(f"{self._paths['sample_data']}: token {lidar_token!r} is not a {LIDAR_CHANNEL} keyframe "
+                            f"sample_data token.")
+        points = read_points(self.root / sd["filename"], lidar_token)
+        return (points, self._labels_of("lidarseg", lidar_token, len(points)),
+                self._labels_of("panoptic", lidar_token, len(points)))
 
     def _calib_transform(self, sd_token: str, sd: dict) -> np.ndarray:
         token = sd["calibrated_sensor_token"]

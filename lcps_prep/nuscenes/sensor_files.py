@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zipfile
+import zlib
 from pathlib import Path
 
 import cv2
@@ -95,13 +96,16 @@ def read_panoptic(path: Path, token: str, num_points: int) -> np.ndarray:
         raise PrepError(f"{path}: panoptic labels of sample_data {token!r} not found; extract the panoptic archive.")
     try:
         loaded = np.load(path)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise PrepError(f"{path}: not a readable .npz ({exc}); re-download the panoptic labels.") from exc
     if not isinstance(loaded, np.lib.npyio.NpzFile):
         raise PrepError(f"{path}: expected an .npz archive with key 'data', found a plain array; re-download it.")
-    with loaded as npz:
-        keys = list(npz.files)
-        raw = npz["data"] if "data" in keys else None
+    try:
+        with loaded as npz:
+            keys = list(npz.files)
+            raw = npz["data"] if "data" in keys else None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise PrepError(f"{path}: the .npz archive is damaged ({exc}); re-download the panoptic labels.") from None
     if raw is None:
         raise PrepError(f"{path}: expected key 'data' in the panoptic .npz, found {keys}; re-download it.")
     _check_labels(raw, num_points, path, token, "panoptic")

@@ -38,7 +38,8 @@ def preview(names: Sequence[str], limit: int = 10) -> str:
     return f"[{shown}{more}]"
 
 
-def choose_scenes(present: Sequence[str], split: str | None, scenes: Sequence[str] | None, where: str) -> list[str]:
+def choose_scenes(present: Sequence[str], split: str | None, scenes: Sequence[str] | None, where: str,
+                  allow_partial: bool = False) -> list[str]:
     """Scenes to process, in the order of ``present`` (the scene table).
 
     Args:
@@ -46,16 +47,27 @@ def choose_scenes(present: Sequence[str], split: str | None, scenes: Sequence[st
         split: official split name, or None for all scenes.
         scenes: explicit names, or None; with a split they must belong to it.
         where: the scene table path, for messages.
+        allow_partial: accept a split (without an explicit scene list) of which some scenes are not in
+            the dataset; by default that is refused, saying how many are missing.
 
     Returns:
         selected names, scene-table order, no repeats.
 
     Raises:
-        PrepError: unknown split, requested scene absent or outside the split, nothing selected.
+        PrepError: unknown split, requested scene absent or outside the split, nothing selected, a
+            partial split without ``allow_partial``.
     """
     chosen = set(present)
     if split is not None:
-        chosen &= set(split_scenes(split))
+        in_split = split_scenes(split)
+        chosen &= set(in_split)
+        missing = [s for s in in_split if s not in set(present)]
+        if chosen and missing and scenes is None and not allow_partial:
+            raise PrepError(
+                f"{where}: split {split!r} has {len(in_split)} scenes but {len(missing)} of them are not in this "
+                f"dataset (e.g. {preview(missing, 3)}); only {len(chosen)} would be used. Use the version that holds "
+                f"the split (mini_train/mini_val for v1.0-mini, train/val for v1.0-trainval), or pass "
+                f"--allow-partial-split to use the {len(chosen)} present (recorded as partial).")
         if not chosen:
             raise PrepError(
                 f"{where}: split {split!r} selects none of the {len(present)} scenes {preview(present)}; "

@@ -109,13 +109,15 @@ class SemanticKittiReader:
             "global_frame": "rectified cam0 frame of the sequence's first scan (poses.txt); global_from_lidar = pose @ Tr",
         }
 
-    def select_scenes(self, split: str | None = None, scenes: Sequence[str] | None = None) -> list[str]:
+    def select_scenes(self, split: str | None = None, scenes: Sequence[str] | None = None,
+                      allow_partial: bool = False) -> list[str]:
         """Sequences to process, sorted.
 
         Args:
             split: "train", "val" or "test" (every sequence of it must be present), or None.
             scenes: explicit sequence names ("08" or "8"); with a split they must belong to it.
                 Both None: every sequence folder present.
+            allow_partial: accept a split some of whose sequences are missing (the present ones are used).
 
         Raises:
             PrepError: unknown split, a split sequence or requested sequence missing on disk, a
@@ -127,10 +129,11 @@ class SemanticKittiReader:
                 raise PrepError(f"unknown SemanticKITTI split {split!r}; choose one of {sorted(SPLITS)} (or pass --sequences).")
             chosen = list(SPLITS[split])
             absent = [s for s in chosen if s not in present]
-            if absent and scenes is None:
+            if absent and scenes is None and not allow_partial:
                 raise PrepError(
                     f"{self.sequences_dir}: split {split!r} needs sequences {list(chosen)} but {absent} are missing "
-                    f"(present: {present}). Extract them, or pass --sequences for the ones you have."
+                    f"(present: {present}). Extract them, pass --sequences for the ones you have, or "
+                    f"--allow-partial-split (recorded as partial)."
                 )
         else:
             chosen = present

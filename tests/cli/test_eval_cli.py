@@ -65,7 +65,7 @@ def _write_perfect(root, summary, pred):
 
 def _run(root, pred, *extra):
     return runner.invoke(app, ["nuscenes", "--root", str(root), "--version", "v1.0-mini", "--eval-set", "mini_train",
-                               "--predictions", str(pred), "--no-progress", *extra])
+                               "--predictions", str(pred), "--no-progress", "--allow-partial-split", *extra])
 
 
 def test_eval_nuscenes_perfect_submission(synth_root, tmp_path):
@@ -78,6 +78,11 @@ def test_eval_nuscenes_perfect_submission(synth_root, tmp_path):
     assert KEYS <= metrics.keys()
     present = [v for v in metrics["per_class"].values() if v["IoU"] > 0]
     assert present and all(v["IoU"] == 1.0 and v["SQ"] == 1.0 for v in present)
+    evaluated = metrics["evaluated"]
+    assert (evaluated["eval_set"], evaluated["frames"], evaluated["scenes"], evaluated["scenes_in_eval_set"]) == \
+        ("mini_train", 2, 1, 8)
+    assert evaluated["source"] == str((tmp_path / "pred").resolve()) and "1 of its 8 scenes" in evaluated["partial"]
+    assert "1 of its 8 scenes" in result.output  # warned on stderr too
 
 
 def test_eval_nuscenes_bad_submissions_are_named(synth_root, tmp_path):

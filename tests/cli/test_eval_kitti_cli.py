@@ -76,7 +76,10 @@ def test_eval_matches_shard_evaluation(kitti, tmp_path):
     model = load_for_inference(ckpt, torch.device("cpu"))
     direct = evaluate_dataset(model.net, ShardDataset(base / "shards"), torch.device("cpu"), model.post,
                               progress=False).to_json_dict()
+    evaluated = from_files.pop("evaluated")
     assert from_files == direct
+    assert evaluated["frames"] == 2 and evaluated["sequences"] == ["08"]
+    assert evaluated["model"]["checkpoint"] == str(ckpt.resolve())  # lcps_predict.json of the folder
 
 
 def test_eval_of_the_labels_themselves_is_perfect(kitti, tmp_path):

@@ -46,7 +46,8 @@ def dataset(tmp_path_factory):
                               lidar_sweeps=False, azimuth_steps=120, width=48, height=27,
                               write_truth_images=False, n_far=1, n_moving=2)
     summary = generate_nuscenes(cfg, base / "root")
-    prep = run_prep(PrepConfig(root=str(base / "root"), version="v1.0-mini", split="mini_val", image_scale=0.5),
+    prep = run_prep(PrepConfig(root=str(base / "root"), version="v1.0-mini", split="mini_val", image_scale=0.5,
+                                allow_partial_split=True),
                     base / "shards", progress=False)
     ckpt = _tiny_checkpoint(base / "m.pt", prep.manifest.classes)
     return base, summary, ckpt
@@ -79,9 +80,13 @@ def test_predict_then_eval_nuscenes(dataset, tmp_path):
 
     metrics = tmp_path / "metrics.json"
     ev = runner.invoke(eval_app, ["nuscenes", "--root", str(base / "root"), "--version", "v1.0-mini", "--eval-set",
-                                  "mini_val", "--predictions", str(out), "--out", str(metrics), "--no-progress"])
+                                  "mini_val", "--predictions", str(out), "--out", str(metrics), "--no-progress",
+                                  "--allow-partial-split"])
     assert ev.exit_code == 0, ev.output
     from_files = json.loads(metrics.read_text())
+    evaluated, lidarseg = from_files.pop("evaluated"), from_files.pop("lidarseg")
+    assert evaluated["model"]["checkpoint"] == str(ckpt.resolve()) and evaluated["frames"] == 2
+    assert len(lidarseg["per_class"]) == 16 and lidarseg["frames"] == 2 and 0.0 <= lidarseg["mIoU"] <= 1.0
     # the same model evaluated on the shards directly gives the same numbers
     model = load_for_inference(ckpt, torch.device("cpu"))
     direct = evaluate_dataset(model.net, ShardDataset(base / "shards"), torch.device("cpu"), model.post,

@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[2]
 def shards(tmp_path: Path, fake_nuscenes) -> Path:
     root = fake_nuscenes(scenes=(("scene-0061", 3), ("scene-0103", 2)))
     out = tmp_path / "shards"
-    result = CliRunner().invoke(app, ["nuscenes", "--root", str(root), "--out", str(out), "--split", "mini_train",
+    result = CliRunner().invoke(app, ["nuscenes", "--root", str(root), "--out", str(out), "--split", "mini_train", "--allow-partial-split",
                                       "--frames-per-shard", "2", "--image-scale", "0.5", "--no-progress"])
     assert result.exit_code == 0, result.output
     assert "frames 3" in result.output and "matched-point share per camera" in result.output

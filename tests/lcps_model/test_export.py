@@ -91,7 +91,7 @@ def test_kitti_label_values_and_file_round_trip(tmp_path):
     assert values.dtype == np.uint32
     assert values.tolist() == [10 | 3 << 16, 40, 30 | (70000 - 65536) << 16, 0]
     sem, inst = kitti_eval_labels(values, learning_lut(classes))
-    assert sem.tolist() == [1, 9, 6, 0] and inst.tolist() == [3, 0, 70000 - 65536, 0]
+    assert sem.tolist() == [1, 9, 6, 0] and inst.tolist() == values.astype(np.int64).tolist()  # the whole label (official key)
     with pytest.raises(ValueError, match="0..65535"):
         kitti_label_values(np.array([1]), np.array([65536]), inverse_lut(classes))
 

@@ -58,8 +58,10 @@ def test_splits_package_data():
 def test_select_scenes_keeps_table_order(fake_nuscenes):
     reader = NuScenesReader(fake_nuscenes(scenes=THREE_SCENES), "v1.0-mini")
     assert reader.select_scenes() == ["scene-0103", "scene-0061", "scene-0553"]
-    assert reader.select_scenes("mini_train") == ["scene-0061", "scene-0553"]
-    assert reader.select_scenes("mini_val") == ["scene-0103"]
+    assert reader.select_scenes("mini_train", allow_partial=True) == ["scene-0061", "scene-0553"]
+    with pytest.raises(PrepError, match="split 'mini_train' has 8 scenes but 6 of them are not in this dataset"):
+        reader.select_scenes("mini_train")  # a partial split is refused unless asked for
+    assert reader.select_scenes("mini_val", allow_partial=True) == ["scene-0103"]
     assert reader.select_scenes(scenes=["scene-0553", "scene-0061"]) == ["scene-0061", "scene-0553"]
     assert reader.select_scenes("mini_train", ["scene-0553"]) == ["scene-0553"]
     assert reader.cameras == CAMERAS

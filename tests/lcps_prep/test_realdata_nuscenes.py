@@ -30,7 +30,7 @@ def frame(nuscenes_realdata: Path):
 def test_reader_loads_the_keyframe(nuscenes_realdata: Path, frame):
     reader = NuScenesReader(nuscenes_realdata, "v1.0-mini")
     assert not reader.has_labels and not reader.has_lidarseg and not reader.has_panoptic
-    assert reader.select_scenes("mini_train") == ["scene-0061"]
+    assert reader.select_scenes("mini_train", allow_partial=True) == ["scene-0061"]
     assert frame.points.shape == (34_688, 5) and frame.points.dtype == np.float32
     assert np.all(np.isfinite(frame.points))
     assert frame.lidarseg is None and frame.panoptic is None

@@ -26,7 +26,7 @@ def _one_line_error(result, *needles: str) -> None:
 def shards(tmp_path: Path, fake_nuscenes) -> Path:
     root = fake_nuscenes(scenes=(("scene-0061", 3),), num_points=400)
     out = tmp_path / "shards"
-    result = CliRunner().invoke(app, ["nuscenes", "--root", str(root), "--out", str(out), "--split", "mini_train",
+    result = CliRunner().invoke(app, ["nuscenes", "--root", str(root), "--out", str(out), "--split", "mini_train", "--allow-partial-split",
                                       "--image-scale", "0.5", "--no-progress"])
     assert result.exit_code == 0, result.output
     return out
