@@ -45,6 +45,12 @@ def describe(exc: BaseException) -> str:
     if isinstance(exc, KeyError) and exc.args:
         return str(exc.args[0])
     text = str(exc).strip().splitlines()
+    if any("Original Traceback" in line for line in text):
+        # An error inside a DataLoader worker arrives with the worker's traceback in its message:
+        # keep the original exception's last line, which names the file.
+        last = [line for line in text if line.strip()][-1].strip()
+        kind, _, message = last.partition(": ")
+        return message if message and kind.replace(".", "").replace("_", "").isalnum() else last
     first = text[0] if text else ""
     if isinstance(exc, (ValueError, OSError)) and first:
         return first if len(text) == 1 else " ".join(line.strip() for line in text)

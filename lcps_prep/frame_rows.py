@@ -85,6 +85,12 @@ def check_frame(frame: LidarFrame) -> None:
         got = f"{pts.dtype} {pts.shape}" if isinstance(pts, np.ndarray) else type(pts).__name__
         raise PrepError(f"frame {frame.lidar_token}: points must be (N, 5) float32 x,y,z,intensity,ring; got {got}.")
     n = pts.shape[0]
+    bad = ~np.isfinite(pts[:, :4]).all(axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        raise PrepError(f"frame {frame.lidar_token} (scene {frame.scene_name}): {rows.size} point(s) with NaN/inf "
+                        f"coordinates or intensity (rows {rows[:5].tolist()}); the scan file is damaged. "
+                        f"--on-error skip skips the frame and records why.")
     for name, dtype in (("lidarseg", np.uint8), ("panoptic", np.uint16), ("raw_label", np.uint32)):
         arr = getattr(frame, name)
         if arr is not None and (arr.shape != (n,) or arr.dtype != dtype):

@@ -44,7 +44,10 @@ def read_image_bgr(path: str | os.PathLike, reduced: bool = False) -> np.ndarray
         data = np.fromfile(os.fspath(path), dtype=np.uint8)
     except OSError as exc:
         raise PrepError(f"{path}: cannot read camera image ({exc.strerror}); check the dataset root and version.") from None
-    image = cv2.imdecode(data, cv2.IMREAD_REDUCED_COLOR_2 if reduced else cv2.IMREAD_COLOR) if data.size else None
+    try:
+        image = cv2.imdecode(data, cv2.IMREAD_REDUCED_COLOR_2 if reduced else cv2.IMREAD_COLOR) if data.size else None
+    except cv2.error:
+        image = None
     if image is None:
         raise PrepError(f"{path}: not a decodable JPEG/PNG image ({data.size} bytes); re-download the file.")
     return image
@@ -56,7 +59,10 @@ def decode_jpeg_rgb(data: bytes) -> np.ndarray:
     Returns:
         (h_s, w_s, 3) uint8 RGB.
     """
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    try:
+        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR) if data else None
+    except cv2.error:
+        image = None
     if image is None:
         raise ValueError(f"stored image of {len(data)} bytes is not a decodable JPEG; the shard is damaged, re-run lcps-prep.")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

@@ -174,9 +174,13 @@ class ShardDataset(Dataset):
 def _decode_images(blobs: list[bytes], slots: list[int], k: int, where: str) -> np.ndarray:
     decoded = []
     for blob, slot in zip(blobs, slots):
-        bgr = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR)
+        try:
+            bgr = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR) if blob else None
+        except cv2.error:
+            bgr = None
         if bgr is None:
-            raise ValueError(f"{where}: camera slot {slot} image bytes are not a decodable JPEG.")
+            raise ValueError(f"{where}: camera slot {slot} image ({len(blob or b'')} bytes) is not a decodable JPEG; "
+                             f"the shard is damaged, re-run lcps-prep.")
         decoded.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).transpose(2, 0, 1))
     shapes = {d.shape for d in decoded}
     if len(shapes) > 1:

@@ -137,7 +137,7 @@ def write_tiny_shards(
             rows[name].append(table)
         if f % frames_per_shard == frames_per_shard - 1 or f == num_frames - 1:
             for name, tables in rows.items():
-                with pq.ParquetWriter(out / name / f"{shard}.parquet", TABLES[name]) as writer:
+                with pq.ParquetWriter(out / name / f"{shard}.parquet", TABLES[name], write_page_checksum=True) as writer:
                     for t in tables:
                         writer.write_table(t)
             shards.append({"name": shard, "frames": len(rows["frames"])})

@@ -81,6 +81,7 @@ class SemanticKittiReader:
         self._calib: dict[str, KittiCalib] = {}
         self._poses: dict[str, np.ndarray] = {}
         self._times: dict[str, np.ndarray] = {}
+        self._first_size: dict[str, tuple[Path, int, int]] = {}
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -207,6 +208,7 @@ class SemanticKittiReader:
         for cam in CAMERAS:
             image_path = folder / cam / f"{scan}.png"
             width, height = png_size(image_path)
+            self._check_size(folder / cam, image_path, width, height)
             cam_from_lidar = calib.cam_from_velo(cam)
             cameras.append(CameraRecord(
                 channel=cam,
@@ -231,6 +233,17 @@ class SemanticKittiReader:
             cameras=tuple(cameras),
             raw_label=labels,
         )
+
+    def _check_size(self, cam_dir: Path, image_path: Path, width: int, height: int) -> None:
+        """Every image of one camera in a sequence has the size of its first one (a batch holds one size)."""
+        def first() -> tuple[Path, int, int]:
+            path = min(cam_dir.glob("*.png"))
+            return (path, *png_size(path))
+
+        ref, w0, h0 = self._cached(self._first_size, str(cam_dir), first)
+        if (width, height) != (w0, h0):
+            raise PrepError(f"{image_path}: {width}x{height} pixels, but {ref} (the first image of this camera in the "
+                            f"sequence) is {w0}x{h0}; the images of one camera must keep one size. Replace the file.")
 
     def _parse_token(self, token: str) -> tuple[str, str]:
         seq, sep, scan = str(token).rpartition("_")
