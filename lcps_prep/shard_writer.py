@@ -8,11 +8,13 @@ shard or one that the next run redoes. Temporary files start with "." and the pr
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -59,12 +61,25 @@ def _fsync_replace(tmp: Path, path: Path) -> None:
     os.replace(tmp, path)
 
 
+@contextmanager
+def _cleaned(tmp: Path, path: Path) -> Iterator[None]:
+    """Remove ``tmp`` when the write fails; a full disk becomes OSError(ENOSPC) naming ``path``."""
+    try:
+        yield
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and (exc.errno == errno.ENOSPC or "No space left" in str(exc)):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) from None
+        raise
+
+
 def write_text_atomic(path: Path, text: str) -> None:
     """Write ``text`` to a temporary name beside ``path``, fsync, then rename over ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    _fsync_replace(tmp, path)
+    with _cleaned(tmp, path):
+        tmp.write_text(text)
+        _fsync_replace(tmp, path)
 
 
 def write_parquet_atomic(path: Path, schema: pa.Schema, row_groups: Sequence[pa.Table]) -> None:
@@ -78,11 +93,12 @@ def write_parquet_atomic(path: Path, schema: pa.Schema, row_groups: Sequence[pa.
     compression = {f.name: ("none" if f.type == pa.binary() else COMPRESSION) for f in schema}
     # Dictionary pages only for strings: on float columns they cost 2x the write time and grow the file.
     dictionary = [f.name for f in schema if f.type == pa.string()]
-    with pq.ParquetWriter(tmp, schema, compression=compression, use_dictionary=dictionary, write_statistics=True,
-                          write_page_checksum=True) as writer:
-        for table in row_groups:
-            writer.write_table(table, row_group_size=max(table.num_rows, 1))
-    _fsync_replace(tmp, path)
+    with _cleaned(tmp, path):
+        with pq.ParquetWriter(tmp, schema, compression=compression, use_dictionary=dictionary, write_statistics=True,
+                              write_page_checksum=True) as writer:
+            for table in row_groups:
+                writer.write_table(table, row_group_size=max(table.num_rows, 1))
+        _fsync_replace(tmp, path)
 
 
 def write_shard(out: Path, shard: str, frames: Sequence[FrameTables], frame_indices: Sequence[int], skipped: Sequence[dict]) -> dict[str, Any]:

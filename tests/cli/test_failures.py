@@ -401,3 +401,23 @@ def test_fusion_checkpoint_on_shards_without_cameras_is_refused(tmp_path):
     manifest = read_manifest(shards)
     write_manifest(dataclasses.replace(manifest, counts={**manifest.counts, "pairs": 0}), shards)
     one_line_error(_predict(ckpt, shards, tmp_path / "p"), str(shards), "no camera images")
+
+
+def test_full_disk_during_prep_names_the_file_and_leaves_no_temporary(tmp_path, fake_nuscenes, monkeypatch):
+    root = fake_nuscenes(scenes=(("scene-0061", 2),))
+    out = tmp_path / "out"
+    real = os.fsync
+    calls = {"n": 0}
+
+    def full_after_two(fd):  # the run record and the first part fit
+        calls["n"] += 1
+        if calls["n"] > 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(fd)
+
+    monkeypatch.setattr(os, "fsync", full_after_two)
+    text = one_line_error(_prep(root, out), str(out), ".parquet", "no space left on the device", "MiB free")
+    assert len(text.strip().splitlines()) == 1
+    assert not [p for p in out.rglob("*") if ".tmp" in p.name] and not (out / "manifest.json").exists()
+    monkeypatch.setattr(os, "fsync", real)
+    assert _prep(root, out).exit_code == 0  # space back: the run resumes and finishes
