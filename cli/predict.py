@@ -39,11 +39,29 @@ def predict(
     from lcps_model.train.distributed import resolve_device
 
     with user_errors("lcps-predict"):
+        _check_scenes_in_eval_set(shards, eval_set)
         summary = export_predictions(checkpoint, shards, out, fmt=fmt, eval_set=eval_set, batch_size=batch_size,
                                      device=resolve_device(device), render=render, workers=workers,
                                      meta_task="segmentation" if meta_task else None, progress=progress)
     typer.echo(summary.format_text(), err=True)
     typer.echo(str(summary.out))
+
+
+def _check_scenes_in_eval_set(shards: Path, eval_set: Optional[str]) -> None:
+    """nuScenes: refuse shards holding scenes outside an official eval set (their files would be
+    frames the benchmark does not expect)."""
+    from lcps_prep.nuscenes.splits import load_splits
+    from schemas.manifest import read_manifest
+
+    manifest = read_manifest(shards)
+    name = eval_set or manifest.split
+    splits = load_splits()
+    if manifest.dataset != "nuscenes" or name not in splits:
+        return
+    outside = [s for s in manifest.scenes if s not in set(splits[name])]
+    if outside:
+        raise ValueError(f"{shards}: holds {len(outside)} scene(s) outside eval set {name!r} (e.g. {outside[:3]}); "
+                         f"predict shards prepped with --split {name}, or pass the eval set they belong to.")
 
 
 def main() -> None:

@@ -102,9 +102,11 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
     if fmt != source:
         raise ValueError(f"{shards}: shards hold {source} classes, so they cannot be written as {fmt} files; "
                          f"pass --format {source}.")
-    if model.uses_camera and (not manifest.cameras or int(manifest.counts.get("pairs", 1)) == 0):
-        raise ValueError(f"{shards}: holds no camera images / point-pixel pairs, but {checkpoint} is a fusion model "
-                         f"that needs them.")
+    if model.uses_camera:
+        from lcps_model.camera_check import check_cameras
+        from lcps_model.train.checkpoint import load_checkpoint
+
+        check_cameras(load_checkpoint(checkpoint), manifest, True, shards, checkpoint)
     out = Path(out)
     if fmt == "nuscenes":
         eval_set = eval_set or manifest.split

@@ -398,6 +398,9 @@ def test_fusion_checkpoint_on_shards_without_cameras_is_refused(tmp_path):
     __import__("torch").save(state, ckpt)
     one_line_error(runner.invoke(eval_app, ["shards", str(ckpt), str(shards), "--device", "cpu", "--no-progress"]),
                    str(shards), "CAM_EXTRA")
+    one_line_error(_predict(ckpt, shards, tmp_path / "p"), str(shards), "CAM_EXTRA")
+    state["cameras"] = ["CAM_FRONT"]
+    __import__("torch").save(state, ckpt)
     manifest = read_manifest(shards)
     write_manifest(dataclasses.replace(manifest, counts={**manifest.counts, "pairs": 0}), shards)
     one_line_error(_predict(ckpt, shards, tmp_path / "p"), str(shards), "no camera images")
@@ -421,3 +424,11 @@ def test_full_disk_during_prep_names_the_file_and_leaves_no_temporary(tmp_path, 
     assert not [p for p in out.rglob("*") if ".tmp" in p.name] and not (out / "manifest.json").exists()
     monkeypatch.setattr(os, "fsync", real)
     assert _prep(root, out).exit_code == 0  # space back: the run resumes and finishes
+
+
+def test_predict_refuses_shards_with_scenes_outside_the_eval_set(synth, tmp_path):
+    base, _, ckpt, _ = synth
+    out = tmp_path / "out"
+    one_line_error(_predict(ckpt, base / "shards", out, "--eval-set", "mini_train"), "outside eval set 'mini_train'",
+                   "scene-0103")
+    assert not out.exists()

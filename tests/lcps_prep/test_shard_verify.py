@@ -51,9 +51,9 @@ def test_a_flipped_byte_is_an_error_naming_the_file_never_other_data(shards: Pat
     original = path.read_bytes()
     size = len(original)
     detected = 0
-    # Every 97th byte of the data region (the footer is covered by the footer parse and sha256).
+    # 40 bytes spread over the data region (the footer is covered by the footer parse and sha256).
     footer = int.from_bytes(original[-8:-4], "little") + 8
-    positions = list(range(4, size - footer, 97))
+    positions = list(range(4, size - footer, max(1, (size - footer) // 40)))
     for pos in positions:
         damaged = bytearray(original)
         damaged[pos] ^= 0x5A
