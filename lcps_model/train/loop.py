@@ -35,7 +35,7 @@ from lcps_model.train.run_folder import append_metrics, check_resume_shards, pre
 from lcps_model.train.schedule import step_decay
 from lcps_model.train.step import forward_loss
 from lcps_model.train.warm_start import warm_start_from_file
-from schemas.atomic import write_text_atomic
+from schemas.atomic import remove_stale_temporaries, write_text_atomic
 from schemas.manifest import read_manifest
 
 
@@ -149,6 +149,7 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
         restore_rng_state(state["rng"])
         if ctx.is_main:
             truncate_metrics(run_dir / "metrics.jsonl", step)
+            remove_stale_temporaries(run_dir)  # a checkpoint save killed part-way
     elif ctx.is_main:
         prepare_fresh_run(run_dir, overwrite)
         write_text_atomic(run_dir / "config.json", json.dumps(resolved, indent=2, sort_keys=True) + "\n")

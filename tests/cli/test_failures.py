@@ -180,10 +180,12 @@ def test_resume_truncates_the_log_to_the_checkpoint(tmp_path):
     # A SIGKILL after step 2 was logged but before its checkpoint, mid-way through writing step 3:
     with open(run / "metrics.jsonl", "a") as f:
         f.write(json.dumps({"kind": "train", "step": 2, "epoch": 1}) + "\n" + '{"kind": "tr')
+    (run / ".last.pt.tmp-999999999").write_bytes(b"half a checkpoint")  # a save killed part-way
     result = runner.invoke(train_app, [str(shards), "--out", str(run), "--resume", "--no-progress"])
     assert result.exit_code == 0, result.output
     steps = [json.loads(x)["step"] for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert steps == [1, 2, 3]
+    assert not (run / ".last.pt.tmp-999999999").exists()
 
 
 def test_resume_with_other_shards_is_refused_naming_both(tmp_path):
