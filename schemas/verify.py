@@ -103,12 +103,14 @@ def verify_sha256(folder: str | os.PathLike, shards: list[dict[str, Any]], progr
     Returns:
         One line per bad part (missing, size or sha256 differs, no digest recorded); empty when all match.
     """
-    from tqdm import tqdm
-
     folder = Path(folder)
     items = [(s["name"], t, d) for s in shards for t, d in sorted((s.get("files") or {}).items())]
+    if progress:  # tqdm only when asked: the schema package needs nothing beyond pyarrow and numpy
+        from tqdm import tqdm
+
+        items = tqdm(items, desc="verify", unit="file")
     problems = []
-    for name, table, digest in tqdm(items, desc="verify", unit="file", disable=not progress):
+    for name, table, digest in items:
         path = folder / table / f"{name}.parquet"
         if not path.is_file():
             problems.append(f"{path}: missing")
