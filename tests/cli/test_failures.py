@@ -159,6 +159,7 @@ def test_bad_device_names_the_value(tmp_path):
     one_line_error(runner.invoke(eval_app, ["shards", str(ckpt), str(shards), "--device", "gpu0"]), "'gpu0'")
     one_line_error(runner.invoke(predict_app, [str(ckpt), str(shards), "--out", str(tmp_path / "p"), "--device",
                                                "gpu0"]), "'gpu0'")
+    assert not (tmp_path / "r").exists() and not (tmp_path / "p").exists()  # refused before anything is written
 
 
 def test_fresh_run_into_a_used_folder_needs_overwrite(tmp_path):
@@ -240,6 +241,7 @@ def test_dataloader_worker_error_is_one_line_naming_the_file(tmp_path):
     result = runner.invoke(train_app, [str(shards), "--out", str(tmp_path / "r"), *TRAIN, "--workers", "1"])
     out = one_line_error(result, str(victim))
     assert "Original Traceback" not in out and len(out.strip().splitlines()) == 1
+    assert not (tmp_path / "r" / "last.pt").exists() and not list((tmp_path / "r").glob(".*tmp*"))
 
 
 # --- predict / eval ----------------------------------------------------------------------------
