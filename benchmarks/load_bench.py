@@ -142,38 +142,51 @@ def throughput(dataset: Dataset, workers: int, collate, repeat: int) -> float:
 
 
 def checksum_cost(shards: Path, repeat: int) -> None:
-    """Read time of every frame's points / alignment / cameras rows through ``ShardReader`` with page
-    checksum verification on (the product default) and off; alternating passes, best of each.
+    """Read time of every frame through ``ShardReader`` with page checksum verification on (the product
+    default) and off, alone (points / alignment / cameras row groups) and on the training read path
+    (``ShardDataset`` without images, as the LiDAR-only model reads, and with them: row groups, label
+    mapping, six JPEG decodes).
 
+    On a shared machine the load drifts, so CPU time of this process is measured (waiting for a core
+    others hold does not count), each frame is read ``5 * repeat`` times in each mode,
+    alternating (order swapped each time) so both modes see the same moments, and each frame's best
+    time per mode is summed.
     Prints both rates and the cost of verification in percent (issue target: under 5 %).
     """
     from schemas.reader import ShardReader
 
-    def one_pass(verify: bool) -> float:
-        with ShardReader(shards, verify_pages=verify) as reader:
-            start = time.perf_counter()
-            for i in range(len(reader)):
-                for table in ("points", "alignment", "cameras"):
-                    reader.read_table(table, i)
-            return len(reader) / (time.perf_counter() - start)
+    readers = {v: ShardReader(shards, verify_pages=v) for v in (False, True)}
+    datasets = {}
+    for images in (False, True):
+        for v in (False, True):
+            datasets[images, v] = ShardDataset(shards, load_images=images)
+            datasets[images, v]._reader = ShardReader(shards, verify_pages=v)  # the training read path, switch flipped
 
-    def loader_pass(verify: bool) -> float:
-        dataset = ShardDataset(shards, load_images=True)
-        dataset._reader = ShardReader(shards, verify_pages=verify)  # the training read path, switch flipped
-        start = time.perf_counter()
-        for i in range(len(dataset)):
-            collate_frames([dataset[i]])
-        return len(dataset) / (time.perf_counter() - start)
+    def read_tables(v: bool, i: int) -> None:
+        for table in ("points", "alignment", "cameras"):
+            readers[v].read_table(table, i)
 
-    for name, run in (("row-group reads (3 tables)", one_pass), ("ShardDataset frames + JPEG decode", loader_pass)):
-        run(True)  # warm the file cache
-        best = {True: 0.0, False: 0.0}
-        for _ in range(max(3, repeat * 3)):
-            for verify in (False, True):
-                best[verify] = max(best[verify], run(verify))
-        cost = 100.0 * (best[False] / best[True] - 1.0)
-        print(f"{name}, page checksums off: {best[False]:8.1f} frames/s")
-        print(f"{name}, page checksums on:  {best[True]:8.1f} frames/s  (verification costs {cost:+.1f} % time)")
+    def read_lidar(v: bool, i: int) -> None:
+        collate_frames([datasets[False, v][i]])
+
+    def read_sample(v: bool, i: int) -> None:
+        collate_frames([datasets[True, v][i]])
+
+    n = len(readers[True])
+    for name, run in (("row-group reads (3 tables)", read_tables), ("ShardDataset frames, LiDAR only", read_lidar),
+                      ("ShardDataset frames + JPEG decode", read_sample)):
+        best = {v: [float("inf")] * n for v in (False, True)}
+        for i in range(n):
+            run(True, i)  # warm the file cache and the decoders
+            for p in range(max(5, 5 * repeat)):
+                for v in ((False, True) if p % 2 else (True, False)):
+                    tic = time.process_time()
+                    run(v, i)
+                    best[v][i] = min(best[v][i], time.process_time() - tic)
+        total = {v: sum(best[v]) for v in (False, True)}
+        cost = 100.0 * (total[True] / total[False] - 1.0)
+        print(f"{name}, page checksums off: {n / total[False]:8.1f} frames per CPU-second")
+        print(f"{name}, page checksums on:  {n / total[True]:8.1f} frames per CPU-second  (verification costs {cost:+.1f} % CPU time)")
 
 
 def main(argv: list[str] | None = None) -> int:
