@@ -9,6 +9,7 @@ and decodes six stored 640x360 JPEGs. Both run over the same frames of a dataset
 
     .venv/bin/python benchmarks/load_bench.py [--frames 16] [--work /tmp/lcps_load_bench] [--repeat 2]
     .venv/bin/python benchmarks/load_bench.py --source real      # real nuScenes JPEGs (../shared/realdata)
+    .venv/bin/python benchmarks/load_bench.py --checksum-cost    # read cost of page checksum verification
 
 The generated camera images are flat-shaded and compress far better than real photographs, so they
 decode several times faster than real nuScenes JPEGs and flatter the online path; ``--source real``
@@ -140,6 +141,54 @@ def throughput(dataset: Dataset, workers: int, collate, repeat: int) -> float:
     return repeat * len(dataset) / (time.perf_counter() - start)
 
 
+def checksum_cost(shards: Path, repeat: int) -> None:
+    """Read time of every frame through ``ShardReader`` with page checksum verification on (the product
+    default) and off, alone (points / alignment / cameras row groups) and on the training read path
+    (``ShardDataset`` without images, as the LiDAR-only model reads, and with them: row groups, label
+    mapping, six JPEG decodes).
+
+    On a shared machine the load drifts, so CPU time of this process is measured (waiting for a core
+    others hold does not count), each frame is read ``5 * repeat`` times in each mode,
+    alternating (order swapped each time) so both modes see the same moments, and each frame's best
+    time per mode is summed.
+    Prints both rates and the cost of verification in percent (issue target: under 5 %).
+    """
+    from schemas.reader import ShardReader
+
+    readers = {v: ShardReader(shards, verify_pages=v) for v in (False, True)}
+    datasets = {}
+    for images in (False, True):
+        for v in (False, True):
+            datasets[images, v] = ShardDataset(shards, load_images=images)
+            datasets[images, v]._reader = ShardReader(shards, verify_pages=v)  # the training read path, switch flipped
+
+    def read_tables(v: bool, i: int) -> None:
+        for table in ("points", "alignment", "cameras"):
+            readers[v].read_table(table, i)
+
+    def read_lidar(v: bool, i: int) -> None:
+        collate_frames([datasets[False, v][i]])
+
+    def read_sample(v: bool, i: int) -> None:
+        collate_frames([datasets[True, v][i]])
+
+    n = len(readers[True])
+    for name, run in (("row-group reads (3 tables)", read_tables), ("ShardDataset frames, LiDAR only", read_lidar),
+                      ("ShardDataset frames + JPEG decode", read_sample)):
+        best = {v: [float("inf")] * n for v in (False, True)}
+        for i in range(n):
+            run(True, i)  # warm the file cache and the decoders
+            for p in range(max(5, 5 * repeat)):
+                for v in ((False, True) if p % 2 else (True, False)):
+                    tic = time.process_time()
+                    run(v, i)
+                    best[v][i] = min(best[v][i], time.process_time() - tic)
+        total = {v: sum(best[v]) for v in (False, True)}
+        cost = 100.0 * (total[True] / total[False] - 1.0)
+        print(f"{name}, page checksums off: {n / total[False]:8.1f} frames per CPU-second")
+        print(f"{name}, page checksums on:  {n / total[True]:8.1f} frames per CPU-second  (verification costs {cost:+.1f} % CPU time)")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_load_bench"))
@@ -148,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--source", choices=("synth", "real"), default="synth",
                         help="synth: generated full-size scene; real: the real keyframe served --frames times.")
+    parser.add_argument("--checksum-cost", action="store_true",
+                        help="only measure the read cost of Parquet page checksum verification.")
     args = parser.parse_args(argv)
     # Small tensor ops in the main process stall on a busy machine with several intra-op threads;
     # DataLoader workers run with one thread, so both paths are timed with one.
@@ -158,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         tokens = [tokens[i % len(tokens)] for i in range(args.frames)]
     else:
         root, shards, tokens, version = make_data(args.work, args.frames)
+    if args.checksum_cost:
+        checksum_cost(shards, args.repeat)
+        return 0
     n = len(tokens)
     print(f"source {args.source}: {n} samples per pass, {args.repeat} timed passes")
     online = throughput(OnlineDataset(root, version, tokens), 0, lambda b: b, args.repeat)

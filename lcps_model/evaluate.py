@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -101,7 +102,8 @@ def iterate_predictions(net: nn.Module, dataset: Dataset, device: torch.device, 
 def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: PostprocessConfig = PostprocessConfig(),
                      batch_size: int = 2, workers: int = 0, max_frames: int | None = None,
                      progress: bool = True) -> PanopticResult:
-    """PQ / mIoU of ``net`` over a labelled ShardDataset (no augmentation), nuScenes-devkit protocol.
+    """PQ / mIoU of ``net`` over a labelled ShardDataset (no augmentation), the benchmark's protocol
+    (nuScenes devkit; SemanticKITTI: the official evaluate_panoptic.py, segments keyed by the whole label).
 
     Args:
         net: LCPSNet (unwrapped), on ``device``.
@@ -121,6 +123,13 @@ def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: Postpr
     """
     classes = dataset.manifest.classes
     evaluator = PanopticEvaluator.from_class_info(classes)
+    # SemanticKITTI: score as the official evaluate_panoptic.py scores the written .label files,
+    # segments keyed by the whole uint32 label on both sides (lcps_model.export.semantickitti).
+    inverse = None
+    if classes.get("label_source") == "semantickitti" and classes.get("inverse_map"):
+        from lcps_model.export.semantickitti import inverse_lut
+
+        inverse = inverse_lut(classes).astype(np.int64)
     things = tuple(int(t) for t in classes["things"])
     ignore = int(classes["ignore_index"])
     for batch, b, psem, pinst in iterate_predictions(net, dataset, device, things, ignore, post, batch_size,
@@ -128,8 +137,12 @@ def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: Postpr
         if batch.sem_labels is None:
             raise ValueError(f"{dataset.folder}: frame {batch.tokens[b]} has no labels; evaluation needs labelled shards.")
         rows = slice(int(batch.offsets[b]), int(batch.offsets[b + 1]))
-        evaluator.update(psem.numpy(), pinst.numpy(), batch.sem_labels[rows].cpu().numpy(),
-                         batch.inst_labels[rows].cpu().numpy())
+        pred_sem, pred_inst = psem.numpy(), pinst.numpy()
+        gt_inst = batch.inst_labels[rows].cpu().numpy()
+        if inverse is not None and batch.eval_inst_labels is not None:
+            pred_inst = inverse[pred_sem] | (pred_inst.astype(np.int64) << 16)
+            gt_inst = batch.eval_inst_labels[rows].cpu().numpy()
+        evaluator.update(pred_sem, pred_inst, batch.sem_labels[rows].cpu().numpy(), gt_inst)
     return evaluator.compute()
 
 
@@ -155,7 +168,7 @@ def read_panoptic_submission(path: Path, num_points: int, num_classes: int) -> t
         with np.load(path) as npz:
             keys = list(npz.files)
             data = npz["data"] if "data" in keys else None
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, AttributeError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, AttributeError, zlib.error) as exc:
         raise ValueError(f"{path}: not a readable .npz archive ({exc}).") from None
     if data is None:
         raise ValueError(f"{path}: expected key 'data', found {keys}; save with np.savez_compressed(path, data=...).")

@@ -9,6 +9,7 @@ generator: the FrameSampler draws both from generators seeded by (seed, epoch), 
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from torch import nn
 
 from lcps_model.config import GridConfig, ModelConfig
 from lcps_model.network import LCPSNet
+from schemas.atomic import write_bytes_atomic
 
 CHECKPOINT_FORMAT = 2
 """2: the official instance side (three decoders, BEV U-Net centre, 2-class FOG). Format 1 had
@@ -25,12 +27,14 @@ CHECKPOINT_FORMAT = 2
 
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any]) -> Path:
-    """Atomically write ``state`` (a dict of tensors / plain values) to ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save({"format": CHECKPOINT_FORMAT, **state}, tmp)
-    os.replace(tmp, path)
-    return path
+    """Atomically write ``state`` (a dict of tensors / plain values) to ``path``.
+
+    Serialised in memory first, so a full disk is a plain ``OSError(ENOSPC)`` naming ``path`` and the
+    bytes needed (schemas.atomic), the previous checkpoint stays intact and no temporary file is left.
+    """
+    buffer = io.BytesIO()
+    torch.save({"format": CHECKPOINT_FORMAT, **state}, buffer)
+    return write_bytes_atomic(path, buffer.getbuffer())
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -93,8 +97,12 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
         (LCPSNet on ``device``, the checkpoint dict).
     """
     state = load_checkpoint(path, map_location="cpu")
-    cfg = model_config_from_dict(state["model_config"])
-    net = LCPSNet(cfg)
+    try:
+        cfg = model_config_from_dict(state["model_config"])
+        net = LCPSNet(cfg)
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: the checkpoint's model config does not fit this toolkit "
+                         f"({str(exc).splitlines()[0]}); was it written by this version of `lcps-train`?") from None
     missing, unexpected, mismatched = state_dict_mismatch(net, state["model"])
     if missing or unexpected or mismatched:
         raise ValueError(f"{path}: the weights do not fit the network its config describes: "

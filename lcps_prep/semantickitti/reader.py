@@ -81,6 +81,7 @@ class SemanticKittiReader:
         self._calib: dict[str, KittiCalib] = {}
         self._poses: dict[str, np.ndarray] = {}
         self._times: dict[str, np.ndarray] = {}
+        self._first_size: dict[str, tuple[Path, int, int]] = {}
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -109,13 +110,15 @@ class SemanticKittiReader:
             "global_frame": "rectified cam0 frame of the sequence's first scan (poses.txt); global_from_lidar = pose @ Tr",
         }
 
-    def select_scenes(self, split: str | None = None, scenes: Sequence[str] | None = None) -> list[str]:
+    def select_scenes(self, split: str | None = None, scenes: Sequence[str] | None = None,
+                      allow_partial: bool = False) -> list[str]:
         """Sequences to process, sorted.
 
         Args:
             split: "train", "val" or "test" (every sequence of it must be present), or None.
             scenes: explicit sequence names ("08" or "8"); with a split they must belong to it.
                 Both None: every sequence folder present.
+            allow_partial: accept a split some of whose sequences are missing (the present ones are used).
 
         Raises:
             PrepError: unknown split, a split sequence or requested sequence missing on disk, a
@@ -127,10 +130,11 @@ class SemanticKittiReader:
                 raise PrepError(f"unknown SemanticKITTI split {split!r}; choose one of {sorted(SPLITS)} (or pass --sequences).")
             chosen = list(SPLITS[split])
             absent = [s for s in chosen if s not in present]
-            if absent and scenes is None:
+            if absent and scenes is None and not allow_partial:
                 raise PrepError(
                     f"{self.sequences_dir}: split {split!r} needs sequences {list(chosen)} but {absent} are missing "
-                    f"(present: {present}). Extract them, or pass --sequences for the ones you have."
+                    f"(present: {present}). Extract them, pass --sequences for the ones you have, or "
+                    f"--allow-partial-split (recorded as partial)."
                 )
         else:
             chosen = present
@@ -204,6 +208,7 @@ class SemanticKittiReader:
         for cam in CAMERAS:
             image_path = folder / cam / f"{scan}.png"
             width, height = png_size(image_path)
+            self._check_size(folder / cam, image_path, width, height)
             cam_from_lidar = calib.cam_from_velo(cam)
             cameras.append(CameraRecord(
                 channel=cam,
@@ -228,6 +233,17 @@ class SemanticKittiReader:
             cameras=tuple(cameras),
             raw_label=labels,
         )
+
+    def _check_size(self, cam_dir: Path, image_path: Path, width: int, height: int) -> None:
+        """Every image of one camera in a sequence has the size of its first one (a batch holds one size)."""
+        def first() -> tuple[Path, int, int]:
+            path = min(cam_dir.glob("*.png"))
+            return (path, *png_size(path))
+
+        ref, w0, h0 = self._cached(self._first_size, str(cam_dir), first)
+        if (width, height) != (w0, h0):
+            raise PrepError(f"{image_path}: {width}x{height} pixels, but {ref} (the first image of this camera in the "
+                            f"sequence) is {w0}x{h0}; the images of one camera must keep one size. Replace the file.")
 
     def _parse_token(self, token: str) -> tuple[str, str]:
         seq, sep, scan = str(token).rpartition("_")
