@@ -15,25 +15,8 @@ import cv2
 import numpy as np
 
 from lcps_model.data.labels import LabelMapper
+from schemas.palette import VOID_RGB, class_palette
 from schemas.reader import FrameData
-
-_CLASS_RGB = {
-    # nuScenes challenge classes (nuScenes devkit colours)
-    "barrier": (112, 128, 144), "bicycle": (220, 20, 60), "bus": (255, 127, 80), "car": (255, 158, 0),
-    "construction_vehicle": (233, 150, 70), "motorcycle": (255, 61, 99), "pedestrian": (0, 0, 230),
-    "traffic_cone": (47, 79, 79), "trailer": (255, 140, 0), "truck": (255, 99, 71),
-    "driveable_surface": (0, 207, 191), "other_flat": (175, 0, 75), "sidewalk": (75, 0, 75),
-    "terrain": (112, 180, 60), "manmade": (222, 184, 135), "vegetation": (0, 175, 0),
-    # SemanticKITTI train classes (semantic-kitti-api colours)
-    "other-vehicle": (100, 80, 250), "person": (255, 30, 30), "bicyclist": (255, 40, 200),
-    "motorcyclist": (150, 30, 90), "road": (255, 0, 255), "parking": (255, 150, 255),
-    "other-ground": (175, 0, 75), "building": (255, 200, 0), "fence": (255, 120, 50), "trunk": (135, 60, 0),
-    "pole": (255, 240, 150), "traffic-sign": (255, 0, 0),
-}
-_KITTI_OVERRIDES = {"car": (100, 150, 245), "bicycle": (100, 230, 245), "motorcycle": (30, 60, 150),
-                    "truck": (80, 30, 180), "terrain": (150, 240, 80)}
-VOID_RGB = (90, 90, 90)
-"""Colour of the ignore / void class."""
 
 NUSCENES_GRID = (("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT"), ("CAM_BACK_LEFT", "CAM_BACK", "CAM_BACK_RIGHT"))
 
@@ -56,21 +39,6 @@ class BevView:
     def size(self) -> int:
         """Side of one panel, pixels."""
         return int(round(2.0 * self.extent * self.pixels_per_metre))
-
-
-def class_palette(classes: dict[str, Any]) -> np.ndarray:
-    """(M, 3) uint8 RGB colour of every class of a manifest class block (ignore: VOID_RGB)."""
-    kitti = classes.get("label_source") == "semantickitti"
-    names = classes["names"]
-    out = np.zeros((len(names), 3), dtype=np.uint8)
-    for i, name in enumerate(names):
-        rgb = (_KITTI_OVERRIDES.get(name) if kitti else None) or _CLASS_RGB.get(name)
-        if rgb is None:  # an unknown vocabulary still gets distinct colours
-            hsv = np.uint8([[[int(179 * ((i * 0.618034) % 1.0)), 200, 255]]])
-            rgb = tuple(int(v) for v in cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0])
-        out[i] = rgb
-    out[int(classes["ignore_index"])] = VOID_RGB
-    return out
 
 
 def instance_colours(instance: np.ndarray) -> np.ndarray:
