@@ -5,6 +5,7 @@ Examples::
     lcps-predict runs/a/best.pt shards/val --out submission/                 # nuScenes, eval set = shard split
     lcps-predict runs/a/best.pt shards/test --out submission/ --eval-set test --render 4
     lcps-predict runs/k/best.pt shards/kitti08 --out kitti_pred/ --format semantickitti
+    lcps-predict runs/a/best.pt shards/val --out submission/ --rrd 4      # + submission/predictions.rrd
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ def predict(
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     workers: int = typer.Option(0, min=0, help="DataLoader workers."),
     render: int = typer.Option(0, "--render", min=0, help="also write BEV and camera PNGs of the first N frames into OUT/render."),
+    rrd: int = typer.Option(0, "--rrd", min=0, help="also write a Rerun recording of the first N frames to OUT/predictions.rrd "
+                            "(predicted vs true panoptic labels, cameras, images; needs the viewer extra)."),
     meta_task: bool = typer.Option(True, "--meta-task/--no-meta-task",
                                    help="nuScenes submission.json carries meta.task (panoptic); --no-meta-task for a lidarseg upload."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
@@ -40,12 +43,14 @@ def predict(
     """Predict every frame (eval mode, no augmentation), post-process, write one file per frame."""
     from lcps_model.export.run import export_predictions
     from lcps_model.train.distributed import resolve_device
+    from schemas.extras import MissingExtraError
 
     try:
         summary = export_predictions(checkpoint, shards, out, fmt=fmt, eval_set=eval_set, batch_size=batch_size,
                                      device=resolve_device(device), render=render, workers=workers,
-                                     meta_task="segmentation" if meta_task else None, progress=progress)
-    except (ValueError, OSError) as exc:
+                                     meta_task="segmentation" if meta_task else None, progress=progress,
+                                     rrd=rrd)
+    except (ValueError, OSError, MissingExtraError) as exc:
         _fail(exc)
     typer.echo(summary.format_text(), err=True)
     typer.echo(str(summary.out))

@@ -127,6 +127,26 @@ def overlay(
 
 
 @app.command()
+def view(
+    folder: Path = typer.Argument(..., help="shard folder written by lcps-prep."),
+    frame: str = typer.Option("0", help="frame position (0-based, negative from the end) or LiDAR token."),
+    out: Path = typer.Option(..., help="Rerun recording (.rrd) to write; open it with `rerun FILE`."),
+) -> None:
+    """One frame as a Rerun recording: points in the LiDAR frame by class and by range, each camera as a
+    posed pinhole with its stored image, the projected pairs and the label map on each image."""
+    from lcps_view import write_frame_recording
+    from schemas.extras import MissingExtraError
+
+    key: int | str = int(frame) if frame.lstrip("-").isdigit() else frame
+    try:
+        summary = write_frame_recording(folder, key, out)
+    except (ValueError, OSError, KeyError, IndexError, MissingExtraError) as exc:
+        _fail(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc)
+    typer.echo(summary.format_text(), err=True)
+    typer.echo(str(summary.path))
+
+
+@app.command()
 def synth(
     out: Path = typer.Option(..., help="root folder of the generated dataset."),
     dataset: str = typer.Option("nuscenes", help="nuscenes (nuScenes layout) | semantickitti (sequences/ layout)."),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +32,7 @@ class ExportSummary:
         seconds: wall time of the prediction loop (model load excluded).
         uses_camera: the model reads images.
         pictures: PNG files written by ``render``.
+        recording: the Rerun recording written by ``rrd`` (None without).
     """
 
     out: Path
@@ -41,6 +43,7 @@ class ExportSummary:
     seconds: float = 0.0
     uses_camera: bool = False
     pictures: list[Path] = field(default_factory=list)
+    recording: Path | None = None
 
     def format_text(self) -> str:
         """Human-readable summary (several lines)."""
@@ -52,6 +55,8 @@ class ExportSummary:
                  f"{self.format} files: {where}", f"model uses camera: {self.uses_camera}"]
         if self.pictures:
             lines.append(f"pictures: {len(self.pictures)} PNG in {self.pictures[0].parent}")
+        if self.recording is not None:
+            lines.append(f"Rerun recording: {self.recording} (open it with `rerun {self.recording}`)")
         return "\n".join(lines)
 
 
@@ -59,7 +64,7 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
                        fmt: str | None = None, eval_set: str | None = None, batch_size: int = 1,
                        device: torch.device | str = "cpu", render: int = 0, workers: int = 0,
                        view: BevView = BevView(), meta_task: str | None = "segmentation",
-                       progress: bool = True) -> ExportSummary:
+                       progress: bool = True, rrd: int = 0) -> ExportSummary:
     """Predict every frame of ``shards`` with ``checkpoint`` and write the benchmark files.
 
     Args:
@@ -75,12 +80,19 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
         meta_task: nuScenes ``submission.json`` ``meta.task``; None leaves it out (the devkit's
             lidarseg validator accepts only the five ``use_*`` keys).
         progress: tqdm bar.
+        rrd: write a Rerun recording of the first ``rrd`` frames to ``out/predictions.rrd``
+            (``lcps_model.rerun_predictions``; needs the ``viewer`` extra).
 
     Raises:
+        MissingExtraError: ``rrd`` > 0 without rerun-sdk installed (checked before predicting).
         ValueError: unknown or mismatching format, no eval set, classes that differ from the
             checkpoint's, a frame whose prediction cannot be written.
         FileNotFoundError / OSError: missing checkpoint or shards, unwritable output.
     """
+    if rrd > 0:
+        from lcps_view import rerun
+
+        rerun("lcps-predict --rrd")  # fail before the model runs
     device = torch.device(device)
     model = load_for_inference(checkpoint, device)
     dataset = open_dataset(model, shards)
@@ -105,18 +117,32 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
         eval_set = None
         writer = KittiSubmission(out, classes)
     summary = ExportSummary(out=out, format=fmt, eval_set=eval_set, uses_camera=model.uses_camera)
-    reader = ShardReader(shards) if render > 0 else None
+    reader = ShardReader(shards) if render > 0 or rrd > 0 else None
+    stack = ExitStack()
+    recording = None
+    if rrd > 0:
+        from lcps_model.rerun_predictions import log_prediction
+        from lcps_view import open_recording
+
+        recording = stack.enter_context(open_recording(out / "predictions.rrd", classes, purpose="lcps-predict --rrd"))
     tic = time.perf_counter()
-    for pred in iterate_predictions(model, dataset, device, batch_size=batch_size, workers=workers, progress=progress):
-        if fmt == "nuscenes":
-            writer.write(pred.token, pred.semantic, pred.panoptic_class, pred.instance)
-        else:
-            writer.write(pred.token, pred.panoptic_class, pred.instance)
-        summary.frames += 1
-        summary.points += pred.num_points
-        if reader is not None and summary.frames <= render:
-            summary.pictures.extend(render_frame(reader.frame(pred.index), pred.panoptic_class, pred.instance,
-                                                 pred.semantic, classes, out / "render", view))
+    with stack:  # the recording is finished (or its partial file removed) however the loop ends
+        for pred in iterate_predictions(model, dataset, device, batch_size=batch_size, workers=workers,
+                                        progress=progress):
+            if fmt == "nuscenes":
+                writer.write(pred.token, pred.semantic, pred.panoptic_class, pred.instance)
+            else:
+                writer.write(pred.token, pred.panoptic_class, pred.instance)
+            summary.frames += 1
+            summary.points += pred.num_points
+            if reader is not None and summary.frames <= render:
+                summary.pictures.extend(render_frame(reader.frame(pred.index), pred.panoptic_class, pred.instance,
+                                                     pred.semantic, classes, out / "render", view))
+            if recording is not None and summary.frames <= rrd:
+                log_prediction(recording[0], reader.frame(pred.index), pred.panoptic_class, pred.instance,
+                               pred.semantic, classes, recording[1])
+    if recording is not None:
+        summary.recording = recording[1].path
     if fmt == "nuscenes":
         writer.finish()
     summary.seconds = time.perf_counter() - tic
