@@ -1,0 +1,74 @@
+"""docs/notebooks/alignment.ipynb runs headless (nbclient + ipykernel) on generated shards, every cell,
+and is committed without outputs."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+NOTEBOOK = REPO / "docs" / "notebooks" / "alignment.ipynb"
+STRIP = ("python -c \"import nbformat as n, sys; p=sys.argv[1]; nb=n.read(p, 4); "
+         "[c.update(outputs=[], execution_count=None) for c in nb.cells if c.cell_type == 'code']; n.write(nb, p)\" ")
+
+
+def test_committed_notebook_has_no_outputs():
+    nbformat = pytest.importorskip("nbformat")
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    nbformat.validate(nb)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert len(code) >= 10
+    dirty = [i for i, c in enumerate(nb.cells) if c.cell_type == "code" and (c.outputs or c.execution_count is not None)]
+    assert not dirty, f"{NOTEBOOK} cells {dirty} hold outputs; strip them before committing: {STRIP}{NOTEBOOK}"
+    assert "parameters" in code[0].metadata.get("tags", []) and "SHARDS =" in code[0].source
+
+
+@pytest.fixture(scope="module")
+def demo_like_shards(tmp_path_factory) -> Path:
+    """A small `make demo`-style shard folder: generated nuScenes scene, prepped with ACPA (about 1.5 s)."""
+    from lcps_prep.config import PrepConfig
+    from lcps_prep.prep import run_prep
+    from lcps_prep.synth import SynthConfig, generate_nuscenes
+
+    base = tmp_path_factory.mktemp("nb")
+    cfg = dataclasses.replace(SynthConfig.preset("test"), scenes=("scene-0061",), keyframes_per_scene=2,
+                              lidar_sweeps=False, azimuth_steps=120, width=96, height=54, write_truth_images=False,
+                              n_far=1, n_moving=2)
+    generate_nuscenes(cfg, base / "root")
+    run_prep(PrepConfig(root=str(base / "root"), version="v1.0-mini", split="mini_train", image_scale=0.5),
+             base / "shards", progress=False)
+    return base / "shards"
+
+
+def test_notebook_executes_on_generated_shards(demo_like_shards, monkeypatch):
+    for module in ("nbclient", "ipykernel", "pandas", "duckdb", "matplotlib"):
+        pytest.importorskip(module, reason=f"{module} (the notebook / test extras) is not installed")
+    import nbclient
+    import nbformat
+
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    monkeypatch.setenv("LCPS_SHARDS", str(demo_like_shards))
+    monkeypatch.setenv("LCPS_FRAME", "1")
+    monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
+    client = nbclient.NotebookClient(nb, timeout=120, kernel_name="python3",
+                                     resources={"metadata": {"path": str(NOTEBOOK.parent)}})
+    client.execute()  # raises CellExecutionError (with the cell and its traceback) if any cell fails
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    assert "pandas and DuckDB agree: 6 cameras" in text
+    assert "largest |recomputed - stored uv|" in text
+    pictures = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
+    assert len(pictures) == 3  # depth histogram, projection over the image, label maps
+
+
+def test_notebook_names_its_extra_when_a_package_is_missing(monkeypatch, tmp_path):
+    nbformat = pytest.importorskip("nbformat")
+    from schemas.extras import MissingExtraError
+
+    imports = [c.source for c in nbformat.read(NOTEBOOK, as_version=4).cells if c.cell_type == "code"][1]
+    monkeypatch.setitem(sys.modules, "duckdb", None)  # makes `import duckdb` raise ImportError
+    with pytest.raises(MissingExtraError, match=r"docs/notebooks/alignment.ipynb needs the optional package 'duckdb'.*"
+                                                r"pip install 'lcps-toolkit\[notebook\]'"):
+        exec(compile(imports, "alignment.ipynb", "exec"), {"SHARDS": str(tmp_path)})
