@@ -9,6 +9,7 @@ Examples::
     lcps-train shards/train --val shards/val --out runs/a --preset tiny --max-steps 200 --set augment.flip_x_prob=0
     lcps-train shards/train --out runs/a --resume               # continue exactly where last.pt left off
     torchrun --nproc_per_node 4 -m cli.train shards/train --val shards/val --out runs/ddp --set sync_bn=true
+    lcps-train shards/train --val shards/val --out runs/a --tensorboard   # + runs/a/tensorboard (tensorboard --logdir)
 """
 
 from __future__ import annotations
@@ -68,10 +69,13 @@ def train(
     set_: Optional[list[str]] = typer.Option(None, "--set", help="config override key=value (repeatable), e.g. augment.flip_x_prob=0."),
     stop_after: Optional[int] = typer.Option(None, "--stop-after", min=1, help="stop (resumably) after this many total steps."),
     progress: bool = typer.Option(True, help="tqdm progress bars (rank 0)."),
+    tensorboard: bool = typer.Option(False, "--tensorboard", help="also write TensorBoard event files of every "
+                                     "metrics.jsonl record into OUT/tensorboard (needs the tensorboard extra)."),
 ) -> None:
     """Train; writes config.json, metrics.jsonl, last.pt and best.pt (by validation PQ) into the run folder."""
     from lcps_model.config import model_preset
     from lcps_model.train import NonFiniteLossError, TrainConfig, apply_overrides, train as run_training, train_preset
+    from schemas.extras import MissingExtraError
     from schemas.manifest import read_manifest
 
     if epochs is not None and max_steps is not None:
@@ -115,8 +119,8 @@ def train(
         if workers is not None:
             cfg = dataclasses.replace(cfg, workers=workers)
         result = run_training(cfg, shards, out, val_folder=val, resume=resume, device=device,
-                              stop_after_steps=stop_after, progress=progress)
-    except (ValueError, OSError, NonFiniteLossError) as exc:
+                              stop_after_steps=stop_after, progress=progress, tensorboard=tensorboard)
+    except (ValueError, OSError, NonFiniteLossError, MissingExtraError) as exc:
         _fail(exc)
     if int(os.environ.get("RANK", "0")) == 0:
         best = "-" if result.best_pq is None else f"{100 * result.best_pq:.2f}"

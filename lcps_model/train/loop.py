@@ -6,6 +6,7 @@ Run folder (written by rank 0 only)::
     RUN/metrics.jsonl    one JSON object per line: {"kind": "train" | "val", "step", "epoch", ...}
     RUN/last.pt          latest checkpoint (every ``checkpoint_every`` steps, epoch end, run end)
     RUN/best.pt          checkpoint with the best validation PQ so far
+    RUN/tensorboard/     optional TensorBoard event files of the metrics.jsonl records (``tensorboard=True``)
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from lcps_model.train.config import TrainConfig
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
 from lcps_model.train.schedule import step_decay
 from lcps_model.train.step import forward_loss
+from lcps_model.train.tensorboard import TensorBoardLog
 from lcps_model.train.warm_start import warm_start_from_file
 from schemas.manifest import read_manifest
 
@@ -66,7 +68,7 @@ class TrainResult:
 
 def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.PathLike,
           val_folder: str | os.PathLike | None = None, resume: bool = False, device: str = "auto",
-          stop_after_steps: int | None = None, progress: bool = True) -> TrainResult:
+          stop_after_steps: int | None = None, progress: bool = True, tensorboard: bool = False) -> TrainResult:
     """Train LCPSNet on a shard folder (DDP when launched by torchrun).
 
     Args:
@@ -79,24 +81,31 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
         stop_after_steps: stop (and checkpoint) once this many total steps are done, leaving the
             run resumable; None runs to the end. The schedule still spans the whole run.
         progress: show tqdm bars (rank 0 only).
+        tensorboard: also write every metrics.jsonl record as TensorBoard scalars into
+            ``run_dir/tensorboard`` (rank 0; ``lcps_model.train.tensorboard``, the ``tensorboard`` extra).
 
     Raises:
+        MissingExtraError: ``tensorboard`` without the tensorboard package (before anything runs).
         NonFiniteLossError: a step's loss is NaN / inf on any rank.
         ValueError / FileNotFoundError: bad shards, config mismatch on resume, missing checkpoint.
     """
     run_dir = Path(run_dir)
+    events = TensorBoardLog(run_dir / "tensorboard") if tensorboard else None  # a missing extra fails here
     owns_group = not torch.distributed.is_initialized()
     ctx = init_distributed(device)
     try:
         return _train(cfg, Path(train_folder), run_dir, None if val_folder is None else Path(val_folder), resume,
-                      ctx, stop_after_steps, progress and ctx.is_main)
+                      ctx, stop_after_steps, progress and ctx.is_main, events if ctx.is_main else None)
     finally:
+        if events is not None:
+            events.close()
         if owns_group:
             shutdown(ctx)
 
 
 def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path | None, resume: bool,
-           ctx: DistContext, stop_after_steps: int | None, progress: bool) -> TrainResult:
+           ctx: DistContext, stop_after_steps: int | None, progress: bool,
+           events: TensorBoardLog | None = None) -> TrainResult:
     classes = read_manifest(train_folder).classes
     model_cfg = cfg.model_config(classes)
     load_images = cfg.load_images or model_cfg.uses_images
@@ -163,6 +172,8 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
         if ctx.is_main:
             with open(run_dir / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(record, sort_keys=True) + "\n")
+            if events is not None:
+                events.add(record)
 
     def validate() -> None:
         nonlocal best_pq
