@@ -18,8 +18,9 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 
 # The main job end to end on a small generated nuScenes-format dataset (about 5-10 minutes on 2 CPU
-# cores): generate, prep (ACPA shards), look, train the full LCPS model (tiny preset), evaluate,
-# export a benchmark submission with pictures, and score the submission files.
+# cores): generate, prep (ACPA shards), look (overlay PNG, Rerun recording), train the full LCPS model
+# (tiny preset, TensorBoard curves), evaluate, export a benchmark submission with pictures and a Rerun
+# recording, and score the submission files.
 DEMO_PRESET ?= tiny-full
 DEMO_STEPS ?= 120
 demo: $(STAMP)
@@ -29,11 +30,13 @@ demo: $(STAMP)
 	$(VENV)/bin/lcps-prep nuscenes --root $(DEMO_DIR)/nuscenes --version v1.0-mini --split mini_val --out $(DEMO_DIR)/shards/val --workers 2
 	$(VENV)/bin/lcps-prep inspect $(DEMO_DIR)/shards/train
 	$(VENV)/bin/lcps-prep overlay $(DEMO_DIR)/shards/train --frame 0 --out $(DEMO_DIR)/overlay_frame0.png
-	$(VENV)/bin/lcps-train $(DEMO_DIR)/shards/train --val $(DEMO_DIR)/shards/val --preset $(DEMO_PRESET) --max-steps $(DEMO_STEPS) --out $(DEMO_DIR)/run
+	$(VENV)/bin/lcps-prep view $(DEMO_DIR)/shards/train --frame 0 --out $(DEMO_DIR)/frame0.rrd
+	$(VENV)/bin/lcps-train $(DEMO_DIR)/shards/train --val $(DEMO_DIR)/shards/val --preset $(DEMO_PRESET) --max-steps $(DEMO_STEPS) --out $(DEMO_DIR)/run --tensorboard
 	$(VENV)/bin/lcps-eval shards $(DEMO_DIR)/run/best.pt $(DEMO_DIR)/shards/val --out $(DEMO_DIR)/metrics_shards.json
-	$(VENV)/bin/lcps-predict $(DEMO_DIR)/run/best.pt $(DEMO_DIR)/shards/val --out $(DEMO_DIR)/submission --render 2
+	$(VENV)/bin/lcps-predict $(DEMO_DIR)/run/best.pt $(DEMO_DIR)/shards/val --out $(DEMO_DIR)/submission --render 2 --rrd 2
 	$(VENV)/bin/lcps-eval nuscenes --root $(DEMO_DIR)/nuscenes --version v1.0-mini --eval-set mini_val --predictions $(DEMO_DIR)/submission --out $(DEMO_DIR)/metrics.json
-	@echo "demo outputs in $(DEMO_DIR)/: overlay_frame0.png, run/, submission/render/*.png, metrics.json"
+	@echo "demo outputs in $(DEMO_DIR)/: overlay_frame0.png, frame0.rrd, run/ (tensorboard/), submission/render/*.png, submission/predictions.rrd, metrics.json"
+	@echo "look: rerun $(DEMO_DIR)/frame0.rrd; tensorboard --logdir $(DEMO_DIR)/run/tensorboard; docs/notebooks/alignment.ipynb"
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

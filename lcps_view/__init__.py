@@ -11,7 +11,7 @@ from lcps_view.recording import (
     RecordingSummary,
     log_frame,
     open_recording,
-    rerun,
+    require_rerun,
     stored_pinhole,
     stored_positions,
     write_frame_recording,
@@ -19,4 +19,4 @@ from lcps_view.recording import (
 from lcps_view.readback import read_recording
 
 __all__ = ["CAMERAS", "LIDAR", "POINTS_CLASS", "POINTS_RANGE", "RecordingSummary", "log_frame", "open_recording",
-           "read_recording", "rerun", "stored_pinhole", "stored_positions", "write_frame_recording"]
+           "read_recording", "require_rerun", "stored_pinhole", "stored_positions", "write_frame_recording"]

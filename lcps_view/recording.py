@@ -41,7 +41,7 @@ MAX_RANGE = 50.0
 """Range (metres) at the far end of the range colour map (the same scale as ``lcps-prep overlay``)."""
 
 
-def rerun(purpose: str = "a Rerun recording") -> ModuleType:
+def require_rerun(purpose: str = "a Rerun recording") -> ModuleType:
     """The ``rerun`` module, or MissingExtraError naming the ``viewer`` extra."""
     return require("rerun", "rerun-sdk", "viewer", purpose)
 
@@ -141,7 +141,7 @@ def open_recording(path: str | os.PathLike, classes: dict[str, Any], application
     Raises:
         MissingExtraError: rerun-sdk is not installed.
     """
-    rr = rerun(purpose)
+    rr = require_rerun(purpose)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.partial")
@@ -233,7 +233,7 @@ def write_frame_recording(folder: str | os.PathLike, frame: int | str, out: str 
         MissingExtraError: rerun-sdk is not installed (the ``viewer`` extra).
         FileNotFoundError, ValueError, KeyError, IndexError: bad folder or frame (messages name them).
     """
-    rerun("lcps-prep view")  # before reading anything: the missing extra is the first thing to say
+    require_rerun("lcps-prep view")  # before reading anything: the missing extra is the first thing to say
     with ShardReader(folder) as reader:
         data = reader.frame(frame)
         with open_recording(out, reader.manifest.classes, purpose="lcps-prep view") as (rec, summary):
@@ -242,5 +242,5 @@ def write_frame_recording(folder: str | os.PathLike, frame: int | str, out: str 
 
 
 __all__ = ["CAMERAS", "LIDAR", "MAX_RANGE", "POINTS_CLASS", "POINTS_RANGE", "RecordingSummary", "annotation_context",
-           "log_frame", "open_recording", "range_colours", "rerun", "stored_pinhole", "stored_positions",
+           "log_frame", "open_recording", "range_colours", "require_rerun", "stored_pinhole", "stored_positions",
            "write_frame_recording"]

@@ -90,9 +90,9 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
         FileNotFoundError / OSError: missing checkpoint or shards, unwritable output.
     """
     if rrd > 0:
-        from lcps_view import rerun
+        from lcps_view import require_rerun
 
-        rerun("lcps-predict --rrd")  # fail before the model runs
+        require_rerun("lcps-predict --rrd")  # fail before the model runs
     device = torch.device(device)
     model = load_for_inference(checkpoint, device)
     dataset = open_dataset(model, shards)
