@@ -132,7 +132,7 @@ def view(
     frame: str = typer.Option("0", help="frame position (0-based, negative from the end) or LiDAR token."),
     out: Path = typer.Option(..., help="Rerun recording (.rrd) to write; open it with `rerun FILE`."),
 ) -> None:
-    """One frame as a Rerun recording: points in the LiDAR frame by class and by range, each camera as a
+    """One frame as a Rerun recording: points in the LiDAR frame by class and by depth (range), each camera as a
     posed pinhole with its stored image, the projected pairs and the label map on each image."""
     from lcps_view import write_frame_recording
     from schemas.extras import MissingExtraError

@@ -7,7 +7,7 @@ from lcps_view.recording import (
     CAMERAS,
     LIDAR,
     POINTS_CLASS,
-    POINTS_RANGE,
+    POINTS_DEPTH,
     RecordingSummary,
     log_frame,
     open_recording,
@@ -18,5 +18,5 @@ from lcps_view.recording import (
 )
 from lcps_view.readback import read_recording
 
-__all__ = ["CAMERAS", "LIDAR", "POINTS_CLASS", "POINTS_RANGE", "RecordingSummary", "log_frame", "open_recording",
+__all__ = ["CAMERAS", "LIDAR", "POINTS_CLASS", "POINTS_DEPTH", "RecordingSummary", "log_frame", "open_recording",
            "read_recording", "require_rerun", "stored_pinhole", "stored_positions", "write_frame_recording"]

@@ -5,7 +5,7 @@ Entity tree (one ``frame`` timeline step per shard frame, plus a ``timestamp`` t
 
     lidar                              view coordinates (right-handed, z up), static
     lidar/points/class                 Points3D, class_ids = training class (annotation context), labelled frames
-    lidar/points/range                 Points3D coloured by range from the LiDAR (turbo, near red, 50 m+ blue)
+    lidar/points/depth                 Points3D coloured by depth = range from the LiDAR (turbo, near red, 50 m+ blue)
     lidar/cameras/<CAM>                Transform3D lidar_from_cam (= inverse of the stored cam_from_lidar)
                                        + Pinhole of the stored image (intrinsics scaled to it)
     lidar/cameras/<CAM>/image          EncodedImage: the stored JPEG bytes
@@ -35,7 +35,7 @@ from schemas.reader import FrameData, ShardReader
 
 LIDAR = "lidar"
 POINTS_CLASS = "lidar/points/class"
-POINTS_RANGE = "lidar/points/range"
+POINTS_DEPTH = "lidar/points/depth"
 CAMERAS = "lidar/cameras"
 MAX_RANGE = 50.0
 """Range (metres) at the far end of the range colour map (the same scale as ``lcps-prep overlay``)."""
@@ -177,8 +177,8 @@ def log_frame(rec: Any, frame: FrameData, classes: dict[str, Any], summary: Reco
     rec.set_time("timestamp", timestamp=int(frame.info["timestamp"]) * 1e-6)
     pts = frame.arrays("points")
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(np.float32)
-    logged = {POINTS_RANGE}
-    rec.log(POINTS_RANGE, rr.Points3D(xyz, colors=range_colours(np.linalg.norm(xyz, axis=1)), radii=-2.0))
+    logged = {POINTS_DEPTH}
+    rec.log(POINTS_DEPTH, rr.Points3D(xyz, colors=range_colours(np.linalg.norm(xyz, axis=1)), radii=-2.0))
     try:
         cls = point_classes(frame, classes)
     except ValueError as exc:  # an unlabelled split: geometry and images only
@@ -241,6 +241,6 @@ def write_frame_recording(folder: str | os.PathLike, frame: int | str, out: str 
     return summary
 
 
-__all__ = ["CAMERAS", "LIDAR", "MAX_RANGE", "POINTS_CLASS", "POINTS_RANGE", "RecordingSummary", "annotation_context",
+__all__ = ["CAMERAS", "LIDAR", "MAX_RANGE", "POINTS_CLASS", "POINTS_DEPTH", "RecordingSummary", "annotation_context",
            "log_frame", "open_recording", "range_colours", "require_rerun", "stored_pinhole", "stored_positions",
            "write_frame_recording"]

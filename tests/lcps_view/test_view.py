@@ -47,7 +47,7 @@ def test_view_frame_recording_has_points_cameras_pairs(shards, tmp_path):
     rec = read_recording(rrd)
     cams = frame.cameras.column("camera").to_pylist()
     assert len(cams) == 6
-    expected = {"/lidar", "/lidar/points/class", "/lidar/points/range"}
+    expected = {"/lidar", "/lidar/points/class", "/lidar/points/depth"}
     for c in cams:
         expected |= {f"/lidar/cameras/{c}", f"/lidar/cameras/{c}/image", f"/lidar/cameras/{c}/pairs",
                      f"/lidar/cameras/{c}/label_map"}
@@ -59,7 +59,7 @@ def test_view_frame_recording_has_points_cameras_pairs(shards, tmp_path):
     positions = np.asarray(_one(rec["/lidar/points/class"]["Points3D:positions"]))
     np.testing.assert_array_equal(positions, xyz)
     np.testing.assert_array_equal(_one(rec["/lidar/points/class"]["Points3D:class_ids"]), point_classes(frame, classes))
-    assert len(_one(rec["/lidar/points/range"]["Points3D:colors"])) == 300
+    assert len(_one(rec["/lidar/points/depth"]["Points3D:colors"])) == 300
     assert _one(rec["/lidar/points/class"]["frame"]) == 1
 
     al = frame.arrays("alignment")
@@ -102,8 +102,8 @@ def test_view_unlabelled_frame_and_errors(tmp_path):
     assert "no class colours or label maps" in result.output
     rec = read_recording(rrd)
     assert "/lidar/points/class" not in rec and "/lidar/cameras/CAM_FRONT/label_map" not in rec
-    assert len(_one(rec["/lidar/points/range"]["Points3D:positions"])) == 60
-    assert _one(rec["/lidar/points/range"]["frame"]) == 1
+    assert len(_one(rec["/lidar/points/depth"]["Points3D:positions"])) == 60
+    assert _one(rec["/lidar/points/depth"]["frame"]) == 1
     bad = runner.invoke(app, ["view", str(shards), "--frame", "7", "--out", str(tmp_path / "x.rrd")])
     assert bad.exit_code == 1 and "out of range for 2 frames" in bad.output and "Traceback" not in bad.output
     assert not (tmp_path / "x.rrd").exists()
