@@ -117,3 +117,17 @@ def test_view_without_rerun_names_the_extra(tmp_path, monkeypatch):
     assert "lcps-prep view needs the optional package 'rerun-sdk'" in result.output
     assert "pip install 'lcps-toolkit[viewer]'" in result.output
     assert not (tmp_path / "f.rrd").exists()
+
+
+def test_view_semantickitti_frame(tmp_path):
+    shards = write_tiny_shards(tmp_path / "k", num_frames=1, points_per_frame=50, dataset="semantickitti")
+    rrd = tmp_path / "k.rrd"
+    result = runner.invoke(app, ["view", str(shards), "--out", str(rrd)])
+    assert result.exit_code == 0, result.output
+    rec = read_recording(rrd)
+    assert {e for e in rec if e.startswith("/lidar/cameras/") and e.count("/") == 3} == {
+        "/lidar/cameras/image_2", "/lidar/cameras/image_3"}
+    reader = ShardReader(shards)
+    frame = reader.frame(0)
+    np.testing.assert_array_equal(_one(rec["/lidar/points/class"]["Points3D:class_ids"]),
+                                  point_classes(frame, reader.manifest.classes))  # KITTI learning map applied
