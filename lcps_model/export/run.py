@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +37,7 @@ class ExportSummary:
         uses_camera: the model reads images.
         pictures: PNG files written by ``render``.
         tokens: the frames written, in order.
+        recording: the Rerun recording written by ``rrd`` (None without).
     """
 
     out: Path
@@ -47,6 +49,7 @@ class ExportSummary:
     uses_camera: bool = False
     pictures: list[Path] = field(default_factory=list)
     tokens: list[str] = field(default_factory=list)
+    recording: Path | None = None
 
     def format_text(self) -> str:
         """Human-readable summary (several lines)."""
@@ -58,6 +61,8 @@ class ExportSummary:
                  f"{self.format} files: {where}", f"model uses camera: {self.uses_camera}"]
         if self.pictures:
             lines.append(f"pictures: {len(self.pictures)} PNG in {self.pictures[0].parent}")
+        if self.recording is not None:
+            lines.append(f"Rerun recording: {self.recording} (open it with `rerun {self.recording}`)")
         return "\n".join(lines)
 
 
@@ -65,7 +70,7 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
                        fmt: str | None = None, eval_set: str | None = None, batch_size: int = 1,
                        device: torch.device | str = "cpu", render: int = 0, workers: int = 0,
                        view: BevView = BevView(), meta_task: str | None = "segmentation",
-                       progress: bool = True) -> ExportSummary:
+                       progress: bool = True, rrd: int = 0) -> ExportSummary:
     """Predict every frame of ``shards`` with ``checkpoint`` and write the benchmark files.
 
     Args:
@@ -85,12 +90,19 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
         meta_task: nuScenes ``submission.json`` ``meta.task``; None leaves it out (the devkit's
             lidarseg validator accepts only the five ``use_*`` keys).
         progress: tqdm bar.
+        rrd: write a Rerun recording of the first ``rrd`` frames to ``out/predictions.rrd``
+            (``lcps_model.rerun_predictions``; needs the ``viewer`` extra).
 
     Raises:
+        MissingExtraError: ``rrd`` > 0 without rerun-sdk installed (checked before predicting).
         ValueError: unknown or mismatching format, no eval set, classes that differ from the
             checkpoint's, a frame whose prediction cannot be written.
         FileNotFoundError / OSError: missing checkpoint or shards, unwritable output.
     """
+    if rrd > 0:
+        from lcps_view import require_rerun
+
+        require_rerun("lcps-predict --rrd")  # fail before the model runs
     device = torch.device(device)
     model = load_for_inference(checkpoint, device)
     dataset = open_dataset(model, shards)
@@ -119,7 +131,7 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
     stage = staging_dir(out)
     try:
         summary = _predict_into(stage, model, dataset, fmt, eval_set, batch_size, device, render, workers, view,
-                                meta_task, progress, shards)
+                                meta_task, progress, shards, rrd)
         tokens = summary.tokens
         identity = {"format": fmt, "eval_set": eval_set, "checkpoint": str(Path(checkpoint).resolve()),
                     "checkpoint_sha256": file_sha256(Path(checkpoint)), "shards": str(Path(shards).resolve()),
@@ -134,19 +146,23 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
             marker = IDENTITY_NAME
         if summary.pictures:
             parts.append("render")
+        if summary.recording is not None:
+            parts.append(summary.recording.name)
         commit(stage, out, parts, marker)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
     summary.out = out
     summary.pictures = [out / "render" / p.name for p in summary.pictures]
+    if summary.recording is not None:
+        summary.recording = out / summary.recording.name
     return summary
 
 
 def _predict_into(stage: Path, model, dataset, fmt: str, eval_set: str | None, batch_size: int, device: torch.device,
                   render: int, workers: int, view: BevView, meta_task: str | None, progress: bool,
-                  shards: str | os.PathLike) -> ExportSummary:
-    """Write every frame's files (and pictures) under ``stage``; the summary lists the tokens written."""
+                  shards: str | os.PathLike, rrd: int = 0) -> ExportSummary:
+    """Write every frame's files (pictures, recording) under ``stage``; the summary lists the tokens written."""
     classes = dataset.manifest.classes
     if fmt == "nuscenes":
         writer = NuScenesSubmission(stage, eval_set, model.things, len(classes["names"]), model.uses_camera,
@@ -154,21 +170,35 @@ def _predict_into(stage: Path, model, dataset, fmt: str, eval_set: str | None, b
     else:
         writer = KittiSubmission(stage, classes)
     summary = ExportSummary(out=stage, format=fmt, eval_set=eval_set, uses_camera=model.uses_camera)
-    reader = ShardReader(shards) if render > 0 else None
+    reader = ShardReader(shards) if render > 0 or rrd > 0 else None
+    stack = ExitStack()
+    recording = None
+    if rrd > 0:
+        from lcps_model.rerun_predictions import log_prediction
+        from lcps_view import open_recording
+
+        recording = stack.enter_context(open_recording(stage / "predictions.rrd", classes,
+                                                       purpose="lcps-predict --rrd"))
     tic = time.perf_counter()
     try:
-        for pred in iterate_predictions(model, dataset, device, batch_size=batch_size, workers=workers,
-                                        progress=progress):
-            if fmt == "nuscenes":
-                writer.write(pred.token, pred.semantic, pred.panoptic_class, pred.instance)
-            else:
-                writer.write(pred.token, pred.panoptic_class, pred.instance)
-            summary.frames += 1
-            summary.points += pred.num_points
-            summary.tokens.append(pred.token)
-            if reader is not None and summary.frames <= render:
-                summary.pictures.extend(render_frame(reader.frame(pred.index), pred.panoptic_class, pred.instance,
-                                                     pred.semantic, classes, stage / "render", view))
+        with stack:  # the recording is finished (or its partial file removed) however the loop ends
+            for pred in iterate_predictions(model, dataset, device, batch_size=batch_size, workers=workers,
+                                            progress=progress):
+                if fmt == "nuscenes":
+                    writer.write(pred.token, pred.semantic, pred.panoptic_class, pred.instance)
+                else:
+                    writer.write(pred.token, pred.panoptic_class, pred.instance)
+                summary.frames += 1
+                summary.points += pred.num_points
+                summary.tokens.append(pred.token)
+                if reader is not None and summary.frames <= render:
+                    summary.pictures.extend(render_frame(reader.frame(pred.index), pred.panoptic_class,
+                                                         pred.instance, pred.semantic, classes, stage / "render", view))
+                if recording is not None and summary.frames <= rrd:
+                    log_prediction(recording[0], reader.frame(pred.index), pred.panoptic_class, pred.instance,
+                                   pred.semantic, classes, recording[1])
+        if recording is not None:
+            summary.recording = recording[1].path
         if fmt == "nuscenes":
             writer.finish()
     finally:

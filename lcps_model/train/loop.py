@@ -6,6 +6,7 @@ Run folder (written by rank 0 only)::
     RUN/metrics.jsonl    one JSON object per line: {"kind": "train" | "val", "step", "epoch", ...}
     RUN/last.pt          latest checkpoint (every ``checkpoint_every`` steps, epoch end, run end)
     RUN/best.pt          checkpoint with the best validation PQ so far
+    RUN/tensorboard/     optional TensorBoard event files of the metrics.jsonl records (``tensorboard=True``)
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, i
 from lcps_model.train.run_folder import append_metrics, check_resume_shards, prepare_fresh_run, truncate_metrics
 from lcps_model.train.schedule import step_decay
 from lcps_model.train.step import forward_loss
+from lcps_model.train.tensorboard import TensorBoardLog
 from lcps_model.train.warm_start import warm_start_from_file
 from schemas.atomic import remove_stale_temporaries, write_text_atomic
 from schemas.manifest import read_manifest
@@ -68,7 +70,8 @@ class TrainResult:
 
 def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.PathLike,
           val_folder: str | os.PathLike | None = None, resume: bool = False, device: str = "auto",
-          stop_after_steps: int | None = None, progress: bool = True, overwrite: bool = False) -> TrainResult:
+          stop_after_steps: int | None = None, progress: bool = True, overwrite: bool = False,
+          tensorboard: bool = False) -> TrainResult:
     """Train LCPSNet on a shard folder (DDP when launched by torchrun).
 
     Args:
@@ -82,13 +85,17 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
             run resumable; None runs to the end. The schedule still spans the whole run.
         progress: show tqdm bars (rank 0 only).
         overwrite: a fresh run may replace the files of an earlier run in ``run_dir`` (otherwise refused).
+        tensorboard: also write every metrics.jsonl record as TensorBoard scalars into
+            ``run_dir/tensorboard`` (rank 0; ``lcps_model.train.tensorboard``, the ``tensorboard`` extra).
 
     Raises:
+        MissingExtraError: ``tensorboard`` without the tensorboard package (before anything runs).
         NonFiniteLossError: a step's loss is NaN / inf on any rank.
         ValueError / FileNotFoundError: bad shards, config or shard mismatch on resume, missing checkpoint.
         FileExistsError: a fresh run into a folder holding an earlier run, without ``overwrite``.
     """
     run_dir = Path(run_dir)
+    events = TensorBoardLog(run_dir / "tensorboard") if tensorboard else None  # a missing extra fails here
     owns_group = not torch.distributed.is_initialized()
     ctx = init_distributed(device)
     # Training draws (DropBlock, dropout) come from torch's global RNG: seed it from the run's seed
@@ -99,14 +106,17 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
         with torch.random.fork_rng(devices=devices):
             torch.manual_seed(cfg.seed)
             return _train(cfg, Path(train_folder), run_dir, None if val_folder is None else Path(val_folder), resume,
-                          ctx, stop_after_steps, progress and ctx.is_main, overwrite)
+                          ctx, stop_after_steps, progress and ctx.is_main, overwrite, events if ctx.is_main else None)
     finally:
+        if events is not None:
+            events.close()
         if owns_group:
             shutdown(ctx)
 
 
 def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path | None, resume: bool,
-           ctx: DistContext, stop_after_steps: int | None, progress: bool, overwrite: bool = False) -> TrainResult:
+           ctx: DistContext, stop_after_steps: int | None, progress: bool, overwrite: bool = False,
+           events: TensorBoardLog | None = None) -> TrainResult:
     classes = read_manifest(train_folder).classes
     model_cfg = cfg.model_config(classes)
     load_images = cfg.load_images or model_cfg.uses_images
@@ -177,6 +187,8 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     def log(record: dict) -> None:
         if ctx.is_main:
             append_metrics(run_dir / "metrics.jsonl", record)
+            if events is not None:
+                events.add(record)
 
     def validate() -> None:
         nonlocal best_pq
