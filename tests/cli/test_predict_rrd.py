@@ -44,7 +44,7 @@ def test_predict_rrd_holds_prediction_and_truth(shards_and_checkpoint, tmp_path)
 
     shards, ckpt = shards_and_checkpoint
     out = tmp_path / "sub"
-    result = runner.invoke(app, [str(ckpt), str(shards), "--out", str(out), "--eval-set", "mini_val", "--device", "cpu",
+    result = runner.invoke(app, [str(ckpt), str(shards), "--out", str(out), "--eval-set", "generated", "--device", "cpu",
                                  "--no-progress", "--rrd", "2"])
     assert result.exit_code == 0, result.output
     assert "Rerun recording" in result.output and "predicted 3 frames" in result.output
@@ -54,7 +54,7 @@ def test_predict_rrd_holds_prediction_and_truth(shards_and_checkpoint, tmp_path)
     assert pred["frame"] == [0, 1]  # the first two frames only
     for i in (0, 1):
         frame = reader.frame(i)
-        with np.load(out / "panoptic" / "mini_val" / f"{frame.lidar_token}_panoptic.npz") as npz:
+        with np.load(out / "panoptic" / "generated" / f"{frame.lidar_token}_panoptic.npz") as npz:
             written = npz["data"].astype(np.int64)
         # The recording shows what the submission holds: class = value // 1000, instance ids alike (0 = none).
         np.testing.assert_array_equal(pred["Points3D:class_ids"][i], written // 1000)
@@ -72,7 +72,7 @@ def test_predict_rrd_holds_prediction_and_truth(shards_and_checkpoint, tmp_path)
 def test_predict_rrd_without_rerun_names_the_extra(shards_and_checkpoint, tmp_path, monkeypatch):
     shards, ckpt = shards_and_checkpoint
     monkeypatch.setitem(sys.modules, "rerun", None)
-    result = runner.invoke(app, [str(ckpt), str(shards), "--out", str(tmp_path / "sub"), "--eval-set", "mini_val",
+    result = runner.invoke(app, [str(ckpt), str(shards), "--out", str(tmp_path / "sub"), "--eval-set", "generated",
                                  "--device", "cpu", "--no-progress", "--rrd", "1"])
     assert result.exit_code == 1
     assert "lcps-predict --rrd needs the optional package 'rerun-sdk'" in result.output

@@ -38,7 +38,8 @@ def demo_like_shards(tmp_path_factory) -> Path:
                               lidar_sweeps=False, azimuth_steps=120, width=96, height=54, write_truth_images=False,
                               n_far=1, n_moving=2)
     generate_nuscenes(cfg, base / "root")
-    run_prep(PrepConfig(root=str(base / "root"), version="v1.0-mini", split="mini_train", image_scale=0.5),
+    run_prep(PrepConfig(root=str(base / "root"), version="v1.0-mini", split="mini_train", image_scale=0.5,
+                        allow_partial_split=True),
              base / "shards", progress=False)
     return base / "shards"
 

@@ -33,7 +33,8 @@ TINY_FOG = dataclasses.replace(model_preset("tiny"), use_fog=True)
 def test_presets():
     rows = ("baseline", "sc", "pvp", "sara-pvp", "full")
     families = ("nuscenes", "semantickitti", "tiny")
-    assert set(preset_names()) == {*families, *(f"{f}-{r}" for f in families for r in rows)}
+    assert set(preset_names()) == {*families, *(f"{f}-{r}" for f in families for r in rows),
+                                   "nuscenes-official", "semantickitti-official"}
     nus = model_preset("nuscenes-baseline")
     assert nus.grid.shape == (480, 360, 32) and nus.grid.rho_range == (0.0, 100.0)
     assert nus.grid.z_range == (-5.0, 3.0) and nus.num_classes == 17

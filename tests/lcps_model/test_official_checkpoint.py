@@ -233,7 +233,8 @@ def test_eval_predict_and_warm_start_accept_a_converted_checkpoint(tmp_path):
     result = runner.invoke(eval_app, ["shards", str(conv), str(shards), "--out", str(tmp_path / "m.json")])
     assert result.exit_code == 0, result.output
     assert 0.0 <= json.loads((tmp_path / "m.json").read_text())["PQ"] <= 1.0
-    result = runner.invoke(predict_app, [str(conv), str(shards), "--out", str(tmp_path / "sub"), "--eval-set", "val"])
+    result = runner.invoke(predict_app, [str(conv), str(shards), "--out", str(tmp_path / "sub"),
+                                         "--eval-set", "generated"])
     assert result.exit_code == 0, result.output
     assert len(list((tmp_path / "sub").rglob("*_panoptic.npz"))) == 2
     report = warm_start_from_file(LCPSNet(model_preset("nuscenes-official")), conv)  # what --init-from calls

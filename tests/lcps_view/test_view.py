@@ -25,7 +25,7 @@ def shards(fake_nuscenes, tmp_path):
     root = fake_nuscenes(scenes=(("scene-0061", 2),), num_points=300)
     out = tmp_path / "shards"
     result = runner.invoke(app, ["nuscenes", "--root", str(root), "--out", str(out), "--split", "mini_train",
-                                 "--image-scale", "0.5", "--no-progress"])
+                                 "--allow-partial-split", "--image-scale", "0.5", "--no-progress"])
     assert result.exit_code == 0, result.output
     return out
 
