@@ -149,11 +149,22 @@ class _SparseConvBase(nn.Module):
                                  f"{list(data.spatial_shape)} with {data.indices.shape[0]} sites, input "
                                  f"has {list(shape)} with {n_sites}")
             return data, dict(x.indice_dict)
+        # Rulebooks of the same sites under other keys (spconv rebuilds these per key; reusing them
+        # gives the same pairs): the sites are then known unique, their lookup table exists, and an
+        # equal or larger submanifold kernel already holds this kernel's pairs.
+        same_sites = [r for r in x.indice_dict.values() if isinstance(r, Rulebook)
+                      and r.indices is x.indices and r.spatial_shape == shape]
         if self.subm:
-            rulebook = build_subm_rulebook(x.indices, shape, x.batch_size, self.kernel_size, self.dilation)
+            rulebook = _reuse_subm(same_sites, self.kernel_size, self.dilation)
+            if rulebook is None:
+                lookup = next((r.lookup for r in same_sites if r.lookup is not None), None)
+                rulebook = build_subm_rulebook(x.indices, shape, x.batch_size, self.kernel_size, self.dilation,
+                                               lookup=lookup)
         else:
+            checked = bool(same_sites) or any(isinstance(r, Rulebook) and r.out_indices is x.indices
+                                              for r in x.indice_dict.values())
             rulebook = build_conv_rulebook(x.indices, shape, x.batch_size, self.kernel_size, self.stride,
-                                           self.padding, self.dilation)
+                                           self.padding, self.dilation, check_unique=not checked)
         indice_dict = dict(x.indice_dict)
         if self.indice_key is not None:
             indice_dict[self.indice_key] = rulebook
@@ -186,6 +197,20 @@ class _SparseConvBase(nn.Module):
         sy = mod(sx)
         return SparseConvTensor._trusted(sy.features, sy.indices, sy.spatial_shape, sy.batch_size,
                                          sy.indice_dict)
+
+
+def _reuse_subm(same_sites: list[Rulebook], kernel_size: tuple[int, int, int],
+                dilation: tuple[int, int, int]) -> Optional[Rulebook]:
+    """A submanifold rulebook for ``kernel_size`` taken from rulebooks of the same sites: an equal
+    one as is, else one cut down from a larger kernel with the same dilation; None if neither."""
+    subm = [r for r in same_sites if r.is_subm and r.dilation == dilation]
+    for r in subm:
+        if r.kernel_size == kernel_size:
+            return r
+    for r in subm:
+        if all(k <= m for k, m in zip(kernel_size, r.kernel_size)):
+            return r.restricted(kernel_size)
+    return None
 
 
 class SubMConv3d(_SparseConvBase):

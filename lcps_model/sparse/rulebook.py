@@ -13,7 +13,7 @@ the flattening of the weight ``[C_out, k0, k1, k2, C_in]``. For offset ``k = (a,
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
 import torch
@@ -38,6 +38,8 @@ class Rulebook:
         spatial_shape / out_spatial_shape: grid shapes (cells) of input and output.
         kernel_size, stride, padding, dilation: the convolution that produced the pairs.
         is_subm: True for submanifold rulebooks (reusable by later SubMConv3d with the same key).
+        lookup: the site lookup of ``indices`` (submanifold rulebooks), kept so that other rulebooks
+            over the same sites skip rebuilding it (at full resolution it is a grid-sized table).
     """
 
     in_idx: torch.Tensor
@@ -53,6 +55,16 @@ class Rulebook:
     padding: Triple
     dilation: Triple
     is_subm: bool
+    lookup: Optional[SiteLookup] = field(default=None, compare=False, repr=False)
+
+    @property
+    def pairs_per_offset(self) -> tuple[int, ...]:
+        """Pairs of every kernel offset as spconv counts them: the identity pairs of a submanifold
+        rulebook's centre offset (one per site) included."""
+        if self.center is None:
+            return self.counts
+        n = int(self.indices.shape[0])
+        return tuple(n if k == self.center else c for k, c in enumerate(self.counts))
 
     def transposed(self) -> "Rulebook":
         """The rulebook of the inverse convolution: pairs swapped, input and output sites swapped."""
@@ -62,6 +74,39 @@ class Rulebook:
             spatial_shape=self.out_spatial_shape, out_spatial_shape=self.spatial_shape,
             kernel_size=self.kernel_size, stride=self.stride, padding=self.padding,
             dilation=self.dilation, is_subm=self.is_subm,
+        )
+
+    def restricted(self, kernel_size: Triple) -> "Rulebook":
+        """This submanifold rulebook cut down to a smaller centred kernel (e.g. 3x3x3 -> 3x1x3).
+
+        The pairs of every kept offset are copied unchanged, since a submanifold pair depends only
+        on the offset's displacement, not on the kernel around it; the result equals
+        :func:`build_subm_rulebook` for ``kernel_size`` without searching the sites again.
+
+        Raises:
+            ValueError: not a submanifold rulebook, or ``kernel_size`` is not odd and <= this one's.
+        """
+        if not self.is_subm or any(k % 2 == 0 or k > m for k, m in zip(kernel_size, self.kernel_size)):
+            raise ValueError(f"cannot restrict a {'subm' if self.is_subm else 'strided'} rulebook of kernel "
+                             f"{self.kernel_size} to {kernel_size}; need odd sizes <= the rulebook's")
+        starts = [0]
+        for c in self.counts:
+            starts.append(starts[-1] + c)
+        lo = [(m - k) // 2 for k, m in zip(kernel_size, self.kernel_size)]
+        m1, m2 = self.kernel_size[1], self.kernel_size[2]
+        parts_in, parts_out, counts = [], [], []
+        for a, b, c in _kernel_offsets(kernel_size):
+            src = ((a + lo[0]) * m1 + (b + lo[1])) * m2 + (c + lo[2])
+            parts_in.append(self.in_idx[starts[src]:starts[src + 1]])
+            parts_out.append(self.out_idx[starts[src]:starts[src + 1]])
+            counts.append(self.counts[src])
+        n_off = len(counts)
+        return Rulebook(
+            in_idx=torch.cat(parts_in), out_idx=torch.cat(parts_out), counts=tuple(counts),
+            center=n_off // 2, indices=self.indices, out_indices=self.out_indices,
+            spatial_shape=self.spatial_shape, out_spatial_shape=self.out_spatial_shape,
+            kernel_size=tuple(kernel_size), stride=self.stride, padding=self.padding, dilation=self.dilation,
+            is_subm=True, lookup=self.lookup,
         )
 
 
@@ -87,7 +132,8 @@ def conv_output_shape(spatial_shape: Sequence[int], kernel_size: Triple, stride:
 
 def build_subm_rulebook(indices: torch.Tensor, spatial_shape: Sequence[int], batch_size: int,
                         kernel_size: Triple, dilation: Triple,
-                        dense_max_cells: int = DENSE_TABLE_MAX_CELLS) -> Rulebook:
+                        dense_max_cells: int = DENSE_TABLE_MAX_CELLS,
+                        lookup: Optional[SiteLookup] = None) -> Rulebook:
     """Rulebook of a submanifold conv (output sites = input sites, same row order).
 
     Args:
@@ -95,11 +141,14 @@ def build_subm_rulebook(indices: torch.Tensor, spatial_shape: Sequence[int], bat
         spatial_shape: ``(D0, D1, D2)``; batch_size: number of samples.
         kernel_size: odd sizes per dim; dilation: cells per kernel step.
         dense_max_cells: grid-size threshold between dense table and sorted-key lookup.
+        lookup: the lookup of these very sites from an earlier rulebook (``Rulebook.lookup``), or
+            None to build it (which also checks that the sites are unique).
     """
     shape = tuple(int(s) for s in spatial_shape)
     coords = indices.long()
     keys = encode_keys(coords, shape)
-    lookup = SiteLookup(keys, grid_cells(shape, batch_size), dense_max_cells)
+    if lookup is None:
+        lookup = SiteLookup(keys, grid_cells(shape, batch_size), dense_max_cells)
     offsets = _kernel_offsets(kernel_size)
     n_off = len(offsets)
     center = n_off // 2  # row-major index of (k0 // 2, k1 // 2, k2 // 2) for odd kernels
@@ -130,22 +179,24 @@ def build_subm_rulebook(indices: torch.Tensor, spatial_shape: Sequence[int], bat
         counts=tuple(int(p[0].shape[0]) for p in pairs), center=center,
         indices=indices, out_indices=indices, spatial_shape=shape, out_spatial_shape=shape,
         kernel_size=kernel_size, stride=(1, 1, 1), padding=(0, 0, 0), dilation=dilation, is_subm=True,
+        lookup=lookup,
     )
 
 
 def build_conv_rulebook(indices: torch.Tensor, spatial_shape: Sequence[int], batch_size: int,
                         kernel_size: Triple, stride: Triple, padding: Triple, dilation: Triple,
-                        dense_max_cells: int = DENSE_TABLE_MAX_CELLS) -> Rulebook:
+                        dense_max_cells: int = DENSE_TABLE_MAX_CELLS, check_unique: bool = True) -> Rulebook:
     """Rulebook of a regular (strided) sparse conv; output sites sorted by (batch, i, j, k).
 
-    Args as in :func:`build_subm_rulebook` plus ``stride`` and ``padding`` (cells per dim).
+    Args as in :func:`build_subm_rulebook` plus ``stride`` and ``padding`` (cells per dim), and
+    ``check_unique``: False skips the duplicate check, for sites an earlier rulebook already checked.
     Duplicated input sites raise ``ValueError`` (their sum would silently double).
     """
     shape = tuple(int(s) for s in spatial_shape)
     out_shape = conv_output_shape(shape, kernel_size, stride, padding, dilation)
     coords = indices.long()
-    # Only the duplicate check is needed from the lookup; the table itself is not queried.
-    SiteLookup(encode_keys(coords, shape), grid_cells(shape, batch_size), dense_max_cells)
+    if check_unique:  # only the duplicate check is needed from the lookup; the table is not queried
+        SiteLookup(encode_keys(coords, shape), grid_cells(shape, batch_size), dense_max_cells)
     out_keys_parts, in_rows_parts, counts = [], [], []
     batch = coords[:, 0]
     for off in _kernel_offsets(kernel_size):
