@@ -1,17 +1,32 @@
-"""Model-only training step time and peak memory of LCPSNet (prints figures; no data loading).
+"""Training step time, peak memory and distance to the GEMM floor of LCPSNet (prints figures).
 
-A step is forward + a synthetic loss (CE on voxels, MSE center, L1 offset, BCE FOG) + backward +
-Adam step, on random LiDAR-like frames of 32 beams x 1085 azimuths = 34,720 points (the nuScenes
-LIDAR_TOP layout, SPEC §13): beams from +10.67 to -30.67 degrees hit a ground plane 1.8 m below
-the sensor or a random obstacle, whichever is nearer.
+A step is the product's own: ``lcps_model.train.step.forward_loss`` (network, targets, every loss
+term of the preset) then zero_grad, backward and an Adam step, as in ``train()``. Frames:
 
-Each (preset, batch) case runs in a fresh subprocess so that its peak memory is its own: on CPU
-the peak is the growth of the process's max RSS (``resource.getrusage``) over the RSS after the
-model and inputs exist; on CUDA ``torch.cuda.max_memory_allocated``.
+- ``random``: a LiDAR-like frame of 32 beams x 1085 azimuths = 34,720 points (the nuScenes LIDAR_TOP
+  layout): beams from +10.67 to -30.67 degrees hit a ground plane 1.8 m below the sensor or a random
+  obstacle, whichever is nearer; fused presets get six 640 x 360 images and random pairs.
+- ``real``: the real nuScenes keyframe (LCPS_REALDATA, default ../shared/realdata/nuscenes), prepped
+  into shards by ``lcps_prep`` (once, under --work) and read back with ``ShardDataset``. It has no
+  lidarseg labels, so its labels are random (the step's work does not depend on their values).
 
-Usage: python benchmarks/train_bench.py [--presets tiny nuscenes-baseline] [--batches 1 2] [--steps 2]
-       [--warmup 1] [--device cpu] [--threads N] [--fog]
-The nuScenes preset takes minutes per step on a 2-core CPU: use --steps 1 --warmup 0 there.
+Batch B repeats the frame kind B times (distinct random frames; the real keyframe B times).
+
+For each case (preset x batch x frame, each in a fresh subprocess so that its peak memory is its
+own: the growth of max RSS on CPU, ``torch.cuda.max_memory_allocated`` on CUDA) it prints the step
+time, and with the torch sparse backend on CPU a table per level (input grid) from one more step
+run under hooks and the torch profiler: sites, FLOPs of a step, time in the sparse convs (forward +
+backward), achieved GFLOP/s, the floor GFLOP/s (one large GEMM of the same widths, measured in the
+same process before and after the steps, the better kept: ``conv_counts.py``) and the ratio; then
+the rulebooks' pairs per kernel offset; then the step against the floor of all its conv / linear
+FLOPs. The 1-minute load average before and after the steps is printed: on a shared machine the
+ratios are only as good as the load was steady. ``--infer`` also times the product's
+inference (``lcps_model.evaluate.predict_batch``: network + panoptic grouping) per frame.
+
+Usage: python benchmarks/train_bench.py [--presets tiny nuscenes-baseline] [--batches 1]
+       [--frames random real] [--steps 1] [--warmup 1] [--device cpu] [--threads N]
+       [--backend auto|torch|spconv ...] [--infer] [--pairs] [--no-levels] [--json PATH]
+The nuScenes presets take about a minute per step on one CPU thread: use --steps 1 --warmup 0.
 """
 
 from __future__ import annotations
@@ -20,19 +35,28 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import resource
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 
-from lcps_model.batch import PointBatch
+from conv_counts import ConvCounter, floor_seconds, gemm_rates, module_widths, profile_seconds
 from lcps_model.config import model_preset
+from lcps_model.data.collate import collate_frames
+from lcps_model.data.sample import FrameSample
+from lcps_model.evaluate import predict_batch
+from lcps_model.losses import LossConfig
 from lcps_model.network import LCPSNet
+from lcps_model.sparse.modules import _SparseConvBase
+from lcps_model.train.step import forward_loss
 
 BEAMS, AZIMUTHS = 32, 1085
+CAMERAS, IMAGE_HW, CAMERA_WH = 6, (360, 640), (1600, 900)
+REPO = Path(__file__).resolve().parents[1]
 
 
 def lidar_frame(gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -47,91 +71,237 @@ def lidar_frame(gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     return xyz.float(), torch.rand(xyz.shape[0], generator=gen)
 
 
-def make_batch(batch_size: int, gen: torch.Generator) -> PointBatch:
-    frames = [lidar_frame(gen) for _ in range(batch_size)]
-    index = torch.cat([torch.full((f[0].shape[0],), i, dtype=torch.int64) for i, f in enumerate(frames)])
-    return PointBatch(torch.cat([f[0] for f in frames]), torch.cat([f[1] for f in frames]), index, batch_size)
+def random_labels(n: int, num_classes: int, things: tuple[int, ...], gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """(n,) int64 classes in [1, num_classes) and (n,) int64 instance ids (1..30 on thing points, else 0)."""
+    sem = torch.randint(1, num_classes, (n,), generator=gen)
+    inst = torch.randint(1, 31, (n,), generator=gen) * torch.isin(sem, torch.tensor(things))
+    return sem, inst
+
+
+def random_sample(index: int, cfg, images: bool, gen: torch.Generator) -> FrameSample:
+    xyz, intensity = lidar_frame(gen)
+    n = xyz.shape[0]
+    sem, inst = random_labels(n, cfg.num_classes, cfg.thing_classes, gen)
+    if images:  # about a third of the points seen by one camera each, like the real keyframe
+        pair_point = torch.nonzero(torch.rand(n, generator=gen) < 0.35).squeeze(1)
+        pair_camera = torch.randint(0, CAMERAS, (pair_point.shape[0],), generator=gen)
+        pair_uv = torch.rand(pair_point.shape[0], 2, generator=gen) * torch.tensor(CAMERA_WH, dtype=torch.float32)
+        imgs = torch.randint(0, 256, (CAMERAS, 3, *IMAGE_HW), generator=gen, dtype=torch.uint8)
+    else:
+        pair_point = pair_camera = torch.zeros(0, dtype=torch.int64)
+        pair_uv, imgs = torch.zeros(0, 2), None
+    return FrameSample(token=f"random-{index}", xyz=xyz, intensity=intensity, sem=sem, inst=inst,
+                       pair_point=pair_point, pair_camera=pair_camera, pair_uv=pair_uv,
+                       camera_size=torch.tensor([CAMERA_WH] * CAMERAS), camera_valid=torch.ones(CAMERAS, dtype=torch.bool),
+                       images=imgs)
+
+
+def real_sample(work: Path, cfg, images: bool, gen: torch.Generator) -> FrameSample:
+    """The real keyframe through the product's prep (shards written once under ``work``) and reader."""
+    from lcps_model.data import ShardDataset
+    from lcps_prep.config import PrepConfig
+    from lcps_prep.prep import run_prep
+
+    root = Path(os.environ.get("LCPS_REALDATA", REPO.parent / "shared" / "realdata")) / "nuscenes"
+    if not (root / "v1.0-mini").is_dir():
+        raise SystemExit(f"{root}: no real nuScenes keyframe (v1.0-mini/ missing); set LCPS_REALDATA to the "
+                         f"folder holding nuscenes/, or run with --frames random.")
+    shards = work / "real_shards"
+    if not (shards / "manifest.json").is_file():
+        run_prep(PrepConfig(dataset="nuscenes", root=str(root), version="v1.0-mini"), shards, progress=False)
+    sample = ShardDataset(shards, load_images=images)[0]
+    sem, inst = random_labels(sample.num_points, cfg.num_classes, cfg.thing_classes, gen)
+    return sample.replace(sem=sem, inst=inst)
 
 
 def max_rss_bytes() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux reports KiB
 
 
-def run_case(preset: str, batch_size: int, steps: int, warmup: int, device: str, fog: bool) -> dict:
+def set_backend(net: torch.nn.Module, backend: str) -> int:
+    """Set ``backend`` on every sparse conv module of ``net``; returns how many there are."""
+    mods = [m for m in net.modules() if isinstance(m, _SparseConvBase)]
+    for m in mods:
+        m.backend = backend
+    return len(mods)
+
+
+def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, device: str, backend: str,
+             infer: bool, work: Path, levels: bool = True) -> dict:
     """Time ``steps`` training steps after ``warmup`` untimed ones; returns the figures as a dict."""
     gen = torch.Generator().manual_seed(0)
-    cfg = dataclasses.replace(model_preset(preset), use_fog=fog)
-    net = LCPSNet(cfg).to(device).train()
+    dev = torch.device(device)
+    cfg = model_preset(preset)
+    loss_cfg = LossConfig()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        net = LCPSNet(cfg).to(dev).train()
+    set_backend(net, backend)
     opt = torch.optim.Adam(net.parameters(), lr=4e-3)
-    batch = make_batch(batch_size, gen).to(device)
-    r, p, _ = cfg.grid.shape
-    center_t = torch.rand(batch_size, 1, r, p, generator=gen).to(device)
-    offset_t = torch.randn(batch_size, 2, r, p, generator=gen).to(device)
+    if frame == "real":
+        samples = [real_sample(work, cfg, cfg.uses_images, gen)] * batch_size
+    else:
+        samples = [random_sample(i, cfg, cfg.uses_images, gen) for i in range(batch_size)]
+    batch = collate_frames(samples).to(dev)
+    cuda = dev.type == "cuda"
 
-    def step() -> int:
-        out = net(batch)
-        labels = torch.randint(0, cfg.num_classes, (out.voxel_logits.shape[0],), generator=gen).to(device)
-        loss = (F.cross_entropy(out.voxel_logits, labels) + 100 * F.mse_loss(out.center, center_t)
-                + 10 * F.l1_loss(out.offset, offset_t))
-        if out.fog is not None:
-            loss = loss + F.binary_cross_entropy_with_logits(out.fog, center_t)
+    def sync() -> None:
+        if cuda:
+            torch.cuda.synchronize()
+
+    def step() -> int:  # as the loop in lcps_model.train.loop.train()
+        terms, out = forward_loss(net, batch, cfg, loss_cfg)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        terms.total.backward()
         opt.step()
         return int(out.voxel_logits.shape[0])
 
-    cuda = device.startswith("cuda")
+    count = levels and not cuda and backend != "spconv"
+    load = [round(os.getloadavg()[0], 1)]
+    rates = gemm_rates(module_widths(net), dev) if count else {}
     rss0 = max_rss_bytes()
-    for _ in range(warmup):  # allocator and thread-pool start-up; rulebooks are rebuilt every step
+    for _ in range(warmup):
         step()
+    sync()
     if cuda:
-        torch.cuda.synchronize()
         torch.cuda.reset_peak_memory_stats()
     start = time.perf_counter()
     for _ in range(steps):
         voxels = step()
-    if cuda:
-        torch.cuda.synchronize()
+    sync()
     seconds = (time.perf_counter() - start) / steps
     peak = torch.cuda.max_memory_allocated() if cuda else max_rss_bytes() - rss0
-    return {
-        "preset": preset, "batch": batch_size, "points": batch.num_points, "voxels": voxels,
-        "params_M": round(sum(p.numel() for p in net.parameters()) / 1e6, 2),
-        "s_per_step": round(seconds, 3), "peak_MiB": round(peak / 2**20, 1),
-        "peak_kind": "cuda max_memory_allocated" if cuda else "max RSS growth", "device": device,
-        "threads": torch.get_num_threads(),
+    result = {
+        "preset": preset, "batch": batch_size, "frame": frame, "points": batch.points.num_points, "voxels": voxels,
+        "params_M": round(sum(p.numel() for p in net.parameters()) / 1e6, 2), "s_per_step": round(seconds, 3),
+        "peak_MiB": round(peak / 2**20, 1), "peak_kind": "cuda max_memory_allocated" if cuda else "max RSS growth",
+        "device": torch.cuda.get_device_name(dev) if cuda else "cpu", "threads": torch.get_num_threads(),
+        "backend": backend,
     }
+    load.append(round(os.getloadavg()[0], 1))
+    if count:
+        counter = ConvCounter().attach(net)
+        with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+            step()
+        counter.detach()
+        rates = gemm_rates(module_widths(net), dev, best=rates)
+        result["calls"] = [dataclasses.asdict(c) for c in counter.calls]
+        result["conv_s"] = profile_seconds(prof, "lcps_sparse_conv@")
+        result["rulebook_s"] = profile_seconds(prof, "lcps_rulebook@")
+        result["floor_s"] = floor_seconds(counter.calls, rates)
+    result["load_avg"] = load
+    if infer:  # one frame at a time, as the paper's FPS
+        net.eval()
+        single = collate_frames(samples[:1]).to(dev)
+        predict_batch(net, single, cfg.thing_classes, loss_cfg.ignore_index)  # warm-up
+        sync()
+        start = time.perf_counter()
+        reps = 3
+        for _ in range(reps):
+            predict_batch(net, single, cfg.thing_classes, loss_cfg.ignore_index)
+        sync()
+        result["infer_s_per_frame"] = round((time.perf_counter() - start) / reps, 4)
+    return result
+
+
+def print_levels(res: dict, show_pairs: bool) -> None:
+    """Per-level table, rulebook pair counts and the step against the floor (see the module docstring)."""
+    calls, conv_s, rb_s, floor_s = res["calls"], res["conv_s"], res["rulebook_s"], res["floor_s"]
+    levels: dict[str, dict] = {}
+    for c in calls:
+        lv = levels.setdefault(c["level"], {"sites": c["sites_in"], "convs": 0, "flops": 0})
+        lv["convs"] += 1
+        lv["flops"] += 3 * c["fwd_flops"]
+    print(f"  {'level (input grid)':<18} {'sites':>7} {'convs':>5} {'GFLOP/step':>10} {'conv s':>7} "
+          f"{'GFLOP/s':>8} {'floor GF/s':>10} {'x floor':>7} {'rulebook s':>10}")
+    for name, lv in levels.items():
+        gf = lv["flops"] / 1e9
+        t = conv_s.get(name)
+        floor_rate = gf / floor_s[name] if floor_s.get(name) else float("nan")
+        achieved = f"{gf / t:8.1f}" if t else f"{'-':>8}"
+        ratio = f"{t / floor_s[name]:7.2f}" if t else f"{'-':>7}"
+        t_str = f"{t:7.2f}" if t else f"{'-':>7}"
+        print(f"  {name:<18} {lv['sites']:>7} {lv['convs']:>5} {gf:>10.1f} {t_str} {achieved} "
+              f"{floor_rate:>10.1f} {ratio} {rb_s.get(name, 0):>10.2f}")
+    sparse_levels = [n for n in levels if n != "dense"]
+    t_sparse = sum(conv_s.get(n, 0.0) for n in sparse_levels)
+    f_sparse = sum(floor_s[n] for n in sparse_levels)
+    total_flops = sum(lv["flops"] for lv in levels.values())
+    total_floor = sum(floor_s.values())
+    print(f"  sparse convs: {t_sparse:.2f} s in forward + backward, floor {f_sparse:.2f} s -> "
+          f"{t_sparse / max(f_sparse, 1e-12):.2f}x; rulebooks {sum(rb_s.values()):.2f} s")
+    print(f"  step: {res['s_per_step']:.2f} s for {total_flops / 1e12:.3f} TFLOP "
+          f"({total_flops / 1e9 / res['s_per_step']:.1f} GFLOP/s); floor of all its conv/linear FLOPs "
+          f"{total_floor:.2f} s -> step = {res['s_per_step'] / total_floor:.2f}x the floor")
+    seen = set()
+    print("  rulebooks (level, kind, kernel): sites in -> out, pairs per kernel offset" +
+          ("" if show_pairs else " (min / median / max; --pairs lists them all)"))
+    for c in calls:
+        key = (c["level"], c["kind"], tuple(c["kernel"]))
+        if c["level"] == "dense" or key in seen or len(c["pairs"]) == 1:
+            continue
+        seen.add(key)
+        p = sorted(c["pairs"])
+        detail = str(list(c["pairs"])) if show_pairs else f"{p[0]} / {p[len(p) // 2]} / {p[-1]}"
+        print(f"    {c['level']:<12} {c['kind']:<8} {'x'.join(map(str, c['kernel'])):<6} "
+              f"{c['sites_in']:>7} -> {c['sites_out']:<7} pairs {sum(c['pairs']):>8}: {detail}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["tiny", "nuscenes-baseline"])
-    parser.add_argument("--batches", nargs="+", type=int, default=[1, 2])
-    parser.add_argument("--steps", type=int, default=2, help="timed steps")
+    parser.add_argument("--batches", nargs="+", type=int, default=[1])
+    parser.add_argument("--frames", nargs="+", choices=("random", "real"), default=["random", "real"])
+    parser.add_argument("--steps", type=int, default=1, help="timed steps")
     parser.add_argument("--warmup", type=int, default=1, help="untimed steps before the timed ones")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
-    parser.add_argument("--fog", action="store_true", help="include the FOG head")
+    parser.add_argument("--backend", nargs="+", default=["auto"], choices=("auto", "torch", "spconv"),
+                        help="sparse conv backend(s) set on every sparse conv module")
+    parser.add_argument("--infer", action="store_true", help="also time inference per frame")
+    parser.add_argument("--pairs", action="store_true", help="list the pairs of every kernel offset")
+    parser.add_argument("--no-levels", action="store_true", help="skip the counted and profiled step")
+    parser.add_argument("--json", type=Path, default=None, help="also write every case's figures to this file")
+    parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_train_bench"), help="shards of the real frame")
     parser.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.single:
-        print(json.dumps(run_case(args.presets[0], args.batches[0], args.steps, args.warmup, args.device, args.fog)))
+        res = run_case(args.presets[0], args.batches[0], args.frames[0], args.steps, args.warmup, args.device,
+                       args.backend[0], args.infer, args.work, levels=not args.no_levels)
+        print(json.dumps(res))
         return
-    print(f"{'preset':<10} {'batch':>5} {'points':>7} {'voxels':>7} {'params M':>8} "
-          f"{'s/step':>7} {'peak MiB':>9}  (device, threads, peak measure)")
+    results: list[dict] = []
     for preset in args.presets:
-        for b in args.batches:
-            cmd = [sys.executable, __file__, "--single", "--presets", preset, "--batches", str(b),
-                   "--steps", str(args.steps), "--warmup", str(args.warmup), "--device", args.device,
-                   "--threads", str(args.threads)]
-            if args.fog:
-                cmd.append("--fog")
-            res = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.splitlines()[-1])
-            print(f"{res['preset']:<10} {res['batch']:>5} {res['points']:>7} {res['voxels']:>7} "
-                  f"{res['params_M']:>8} {res['s_per_step']:>7} {res['peak_MiB']:>9}  "
-                  f"({res['device']}, {res['threads']}, {res['peak_kind']})")
+        for backend in args.backend:
+            for frame in args.frames:
+                for b in args.batches:
+                    cmd = [sys.executable, __file__, "--single", "--presets", preset, "--batches", str(b),
+                           "--frames", frame, "--steps", str(args.steps), "--warmup", str(args.warmup),
+                           "--device", args.device, "--threads", str(args.threads), "--backend", backend,
+                           "--work", str(args.work)] + (["--infer"] if args.infer else []) + \
+                          (["--no-levels"] if args.no_levels else [])
+                    proc = subprocess.run(cmd, capture_output=True, text=True)
+                    if proc.returncode != 0:
+                        print(f"{preset} batch {b} {frame} backend {backend}: FAILED (exit {proc.returncode})\n"
+                              f"{proc.stderr[-3000:]}", flush=True)
+                        results.append({"preset": preset, "batch": b, "frame": frame, "backend": backend,
+                                        "failed": proc.stderr.strip().splitlines()[-1:]})
+                        continue
+                    res = json.loads(proc.stdout.splitlines()[-1])
+                    results.append({k: v for k, v in res.items() if k != "calls"})
+                    infer = (f", inference {res['infer_s_per_frame'] * 1e3:.1f} ms/frame "
+                             f"({1 / res['infer_s_per_frame']:.1f} FPS)" if "infer_s_per_frame" in res else "")
+                    print(f"{res['preset']} batch {res['batch']} {res['frame']} frame: {res['points']} points, "
+                          f"{res['voxels']} voxels, {res['params_M']} M params: {res['s_per_step']:.3f} s/step, "
+                          f"peak {res['peak_MiB']} MiB ({res['peak_kind']}){infer}  "
+                          f"[{res['device']}, {res['threads']} threads, backend {res['backend']}, load average "
+                          f"{' -> '.join(map(str, res['load_avg']))}]", flush=True)
+                    if "calls" in res:
+                        print_levels(res, args.pairs)
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
 
 
 if __name__ == "__main__":

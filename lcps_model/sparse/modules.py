@@ -13,6 +13,7 @@ from typing import Any, Optional, Sequence, Union
 
 import torch
 from torch import nn
+from torch.profiler import record_function
 
 from lcps_model.sparse.backend import BACKENDS, resolve_backend, spconv_module
 from lcps_model.sparse.function import sparse_conv_features
@@ -102,12 +103,20 @@ class _SparseConvBase(nn.Module):
         if self.conv1x1:
             out = torch.mm(feats, self.weight.reshape(self.out_channels, self.in_channels).t())
             return x.replace_feature(out + self.bias if self.bias is not None else out)
-        rulebook, indice_dict = self._rulebook(x)
+        with record_function("lcps_rulebook@" + "x".join(str(d) for d in x.spatial_shape)):
+            rulebook, indice_dict = self._rulebook(x)
         out = sparse_conv_features(feats, self.weight, rulebook, rulebook.out_indices.shape[0])
         if self.bias is not None:
             out = out + self.bias
         return SparseConvTensor._trusted(out, rulebook.out_indices, rulebook.out_spatial_shape,
                                          x.batch_size, indice_dict)
+
+    def rulebook(self, x: SparseConvTensor) -> Optional[Rulebook]:
+        """The torch-backend rulebook this layer uses on ``x`` (cached under its key, or built),
+        for counting sites and pairs; None for 1x1x1 convs, which need none. ``x`` is not changed."""
+        if self.conv1x1:
+            return None
+        return self._rulebook(x)[0]
 
     def _cached(self, x: SparseConvTensor) -> Optional[Rulebook]:
         data = x.find_indice_pair(self.indice_key)
