@@ -97,22 +97,26 @@ class ConvCounter:
         self.calls.append(ConvCall("dense", type(mod).__name__, kernel, c_in, c_out, rows, rows, (rows,), flops))
 
 
-def gemm_rate(k: int, n: int, device: torch.device, rows: int = 16384, repeats: int = 3) -> float:
-    """GFLOP/s of ``(rows, k) @ (k, n)`` float32 into a preallocated output (best of ``repeats``)."""
+def gemm_rate(k: int, n: int, device: torch.device, rows: int = 16384, repeats: int = 3) -> tuple[float, float]:
+    """GFLOP/s of ``(rows, k) @ (k, n)`` float32 into a preallocated output, best of ``repeats``, per
+    wall-clock second and per second of this process's CPU time (which other jobs on a shared
+    machine disturb much less; on CUDA both are wall-clock)."""
     gen = torch.Generator().manual_seed(0)
     a = torch.randn(rows, k, generator=gen).to(device)
     b = torch.randn(k, n, generator=gen).to(device)
     out = torch.empty(rows, n, device=device)
-    best = math.inf
+    best_wall = best_cpu = math.inf
     for _ in range(repeats + 1):  # the first one warms up
         if device.type == "cuda":
             torch.cuda.synchronize()
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         torch.mm(a, b, out=out)
         if device.type == "cuda":
             torch.cuda.synchronize()
-        best = min(best, time.perf_counter() - start)
-    return 2 * rows * k * n / best / 1e9
+        best_wall = min(best_wall, time.perf_counter() - wall)
+        best_cpu = min(best_cpu, max(time.process_time() - cpu, 1e-9) if device.type != "cuda" else best_wall)
+    flops = 2 * rows * k * n
+    return flops / best_wall / 1e9, flops / best_cpu / 1e9
 
 
 def module_widths(net: nn.Module) -> set[tuple[int, int]]:
@@ -131,22 +135,27 @@ def module_widths(net: nn.Module) -> set[tuple[int, int]]:
 
 
 def gemm_rates(widths: set[tuple[int, int]], device: torch.device,
-               best: dict[tuple[int, int], float] | None = None) -> dict[tuple[int, int], float]:
-    """GFLOP/s of one large GEMM per width, or the larger of that and ``best`` (measure before and
-    after a step and keep the better: on a shared machine the floor is what it can reach)."""
+               best: dict[tuple[int, int], tuple[float, float]] | None = None) -> dict[tuple[int, int], tuple[float, float]]:
+    """(wall, CPU-time) GFLOP/s of one large GEMM per width, each the larger of this measurement and
+    ``best`` (measure before and after a step and keep the better: on a shared machine the floor is
+    what the machine can reach)."""
     out = dict(best or {})
     for k, n in sorted(widths):
         # Wide K (dense convs: C_in x kernel) with fewer rows keeps each measurement short.
         rows = 16384 if k * n <= 512 * 512 else 4096
-        out[(k, n)] = max(out.get((k, n), 0.0), gemm_rate(k, n, device, rows=rows))
+        wall, cpu = gemm_rate(k, n, device, rows=rows)
+        old_wall, old_cpu = out.get((k, n), (0.0, 0.0))
+        out[(k, n)] = (max(wall, old_wall), max(cpu, old_cpu))
     return out
 
 
-def floor_seconds(calls: list[ConvCall], rates: dict[tuple[int, int], float]) -> dict[str, float]:
-    """Per level, the step FLOPs priced at the large-GEMM rate of each call's widths (seconds)."""
+def floor_seconds(calls: list[ConvCall], rates: dict[tuple[int, int], tuple[float, float]],
+                  cpu: bool = False) -> dict[str, float]:
+    """Per level, the step FLOPs priced at the large-GEMM rate of each call's widths (seconds of
+    wall-clock time, or of CPU time with ``cpu``)."""
     out: dict[str, float] = defaultdict(float)
     for c in calls:
-        out[c.level] += c.step_flops / (rates[(c.c_in, c.c_out)] * 1e9)
+        out[c.level] += c.step_flops / (rates[(c.c_in, c.c_out)][1 if cpu else 0] * 1e9)
     return dict(out)
 
 

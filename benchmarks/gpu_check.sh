@@ -92,7 +92,7 @@ $PY -m pytest -q -rs tests/lcps_model/test_sparse_spconv.py \
 
 if [[ $DRY == 1 ]]; then
   BENCH=(--device cpu --presets tiny-baseline tiny-full --batches 2 --frames random --backend torch
-         --steps 1 --warmup 0 --no-levels --infer)
+         --steps 1 --warmup 0 --no-levels --infer --infer-reps 1)
 else
   BACKENDS=(torch)
   if [[ $HAS_SPCONV == 1 ]]; then BACKENDS=(spconv torch); fi

@@ -85,7 +85,8 @@ def random_sample(index: int, cfg, images: bool, gen: torch.Generator) -> FrameS
     if images:  # about a third of the points seen by one camera each, like the real keyframe
         pair_point = torch.nonzero(torch.rand(n, generator=gen) < 0.35).squeeze(1)
         pair_camera = torch.randint(0, CAMERAS, (pair_point.shape[0],), generator=gen)
-        pair_uv = torch.rand(pair_point.shape[0], 2, generator=gen) * torch.tensor(CAMERA_WH, dtype=torch.float32)
+        # Inside [0, W - 1] x [0, H - 1], as the prep's projection keeps them.
+        pair_uv = torch.rand(pair_point.shape[0], 2, generator=gen) * (torch.tensor(CAMERA_WH, dtype=torch.float32) - 1)
         imgs = torch.randint(0, 256, (CAMERAS, 3, *IMAGE_HW), generator=gen, dtype=torch.uint8)
     else:
         pair_point = pair_camera = torch.zeros(0, dtype=torch.int64)
@@ -127,7 +128,7 @@ def set_backend(net: torch.nn.Module, backend: str) -> int:
 
 
 def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, device: str, backend: str,
-             infer: bool, work: Path, levels: bool = True) -> dict:
+             infer: bool, work: Path, levels: bool = True, infer_reps: int = 3) -> dict:
     """Time ``steps`` training steps after ``warmup`` untimed ones; returns the figures as a dict."""
     gen = torch.Generator().manual_seed(0)
     dev = torch.device(device)
@@ -165,15 +166,17 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
     sync()
     if cuda:
         torch.cuda.reset_peak_memory_stats()
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     for _ in range(steps):
         voxels = step()
     sync()
     seconds = (time.perf_counter() - start) / steps
+    cpu_seconds = (time.process_time() - cpu_start) / steps
     peak = torch.cuda.max_memory_allocated() if cuda else max_rss_bytes() - rss0
     result = {
         "preset": preset, "batch": batch_size, "frame": frame, "points": batch.points.num_points, "voxels": voxels,
         "params_M": round(sum(p.numel() for p in net.parameters()) / 1e6, 2), "s_per_step": round(seconds, 3),
+        "cpu_s_per_step": round(cpu_seconds, 3),
         "peak_MiB": round(peak / 2**20, 1), "peak_kind": "cuda max_memory_allocated" if cuda else "max RSS growth",
         "device": torch.cuda.get_device_name(dev) if cuda else "cpu", "threads": torch.get_num_threads(),
         "backend": backend,
@@ -189,6 +192,7 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
         result["conv_s"] = profile_seconds(prof, "lcps_sparse_conv@")
         result["rulebook_s"] = profile_seconds(prof, "lcps_rulebook@")
         result["floor_s"] = floor_seconds(counter.calls, rates)
+        result["floor_cpu_s"] = sum(floor_seconds(counter.calls, rates, cpu=True).values())
     result["load_avg"] = load
     if infer:  # one frame at a time, as the paper's FPS
         net.eval()
@@ -196,7 +200,7 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
         predict_batch(net, single, cfg.thing_classes, loss_cfg.ignore_index)  # warm-up
         sync()
         start = time.perf_counter()
-        reps = 3
+        reps = infer_reps
         for _ in range(reps):
             predict_batch(net, single, cfg.thing_classes, loss_cfg.ignore_index)
         sync()
@@ -233,6 +237,8 @@ def print_levels(res: dict, show_pairs: bool) -> None:
     print(f"  step: {res['s_per_step']:.2f} s for {total_flops / 1e12:.3f} TFLOP "
           f"({total_flops / 1e9 / res['s_per_step']:.1f} GFLOP/s); floor of all its conv/linear FLOPs "
           f"{total_floor:.2f} s -> step = {res['s_per_step'] / total_floor:.2f}x the floor")
+    print(f"  in CPU time (less disturbed by other jobs; one thread): step {res['cpu_s_per_step']:.2f} s, floor "
+          f"{res['floor_cpu_s']:.2f} s -> step = {res['cpu_s_per_step'] / res['floor_cpu_s']:.2f}x the floor")
     seen = set()
     print("  rulebooks (level, kind, kernel): sites in -> out, pairs per kernel offset" +
           ("" if show_pairs else " (min / median / max; --pairs lists them all)"))
@@ -259,6 +265,7 @@ def main() -> None:
     parser.add_argument("--backend", nargs="+", default=["auto"], choices=("auto", "torch", "spconv"),
                         help="sparse conv backend(s) set on every sparse conv module")
     parser.add_argument("--infer", action="store_true", help="also time inference per frame")
+    parser.add_argument("--infer-reps", type=int, default=3, help="timed inference passes (after one warm-up)")
     parser.add_argument("--pairs", action="store_true", help="list the pairs of every kernel offset")
     parser.add_argument("--no-levels", action="store_true", help="skip the counted and profiled step")
     parser.add_argument("--json", type=Path, default=None, help="also write every case's figures to this file")
@@ -269,7 +276,8 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     if args.single:
         res = run_case(args.presets[0], args.batches[0], args.frames[0], args.steps, args.warmup, args.device,
-                       args.backend[0], args.infer, args.work, levels=not args.no_levels)
+                       args.backend[0], args.infer, args.work, levels=not args.no_levels,
+                       infer_reps=args.infer_reps)
         print(json.dumps(res))
         return
     results: list[dict] = []
@@ -280,7 +288,8 @@ def main() -> None:
                     cmd = [sys.executable, __file__, "--single", "--presets", preset, "--batches", str(b),
                            "--frames", frame, "--steps", str(args.steps), "--warmup", str(args.warmup),
                            "--device", args.device, "--threads", str(args.threads), "--backend", backend,
-                           "--work", str(args.work)] + (["--infer"] if args.infer else []) + \
+                           "--work", str(args.work), "--infer-reps", str(args.infer_reps)] + \
+                          (["--infer"] if args.infer else []) + \
                           (["--no-levels"] if args.no_levels else [])
                     proc = subprocess.run(cmd, capture_output=True, text=True)
                     if proc.returncode != 0:
@@ -294,7 +303,8 @@ def main() -> None:
                     infer = (f", inference {res['infer_s_per_frame'] * 1e3:.1f} ms/frame "
                              f"({1 / res['infer_s_per_frame']:.1f} FPS)" if "infer_s_per_frame" in res else "")
                     print(f"{res['preset']} batch {res['batch']} {res['frame']} frame: {res['points']} points, "
-                          f"{res['voxels']} voxels, {res['params_M']} M params: {res['s_per_step']:.3f} s/step, "
+                          f"{res['voxels']} voxels, {res['params_M']} M params: {res['s_per_step']:.3f} s/step "
+                          f"({res['cpu_s_per_step']:.3f} s CPU), "
                           f"peak {res['peak_MiB']} MiB ({res['peak_kind']}){infer}  "
                           f"[{res['device']}, {res['threads']} threads, backend {res['backend']}, load average "
                           f"{' -> '.join(map(str, res['load_avg']))}]", flush=True)
