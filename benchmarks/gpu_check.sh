@@ -10,7 +10,7 @@
 #
 # Usage: bash benchmarks/gpu_check.sh [--dry-run]
 #   --dry-run: no set-up and no CUDA: the same steps and Python entry points on CPU with the tiny
-#              presets (what the test suite runs), using PY (default .venv/bin/python).
+#              presets and 72x128 images (what the test suite runs), using PY (default .venv/bin/python).
 # Environment: LCPS_GPU_VENV (default .venv-gpu), LCPS_WHEELS (a folder of wheels for an offline
 #   machine: pip installs from it with --no-index), LCPS_TORCH_INDEX (a pip index URL holding CUDA
 #   builds of torch, for a machine whose default torch 2.13.0 is a CPU build), LCPS_GPU_OUT (results
@@ -92,7 +92,7 @@ $PY -m pytest -q -rs tests/lcps_model/test_sparse_spconv.py \
 
 if [[ $DRY == 1 ]]; then
   BENCH=(--device cpu --presets tiny-baseline tiny-full --batches 2 --frames random --backend torch
-         --steps 1 --warmup 0 --no-levels --infer --infer-reps 1)
+         --steps 1 --warmup 0 --no-levels --infer --infer-reps 1 --image-hw 72 128)
 else
   BACKENDS=(torch)
   if [[ $HAS_SPCONV == 1 ]]; then BACKENDS=(spconv torch); fi

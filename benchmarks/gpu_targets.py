@@ -1,6 +1,6 @@
 """Check train_bench.py's JSON figures against the GPU targets and print one line per figure.
 
-Targets (issue 15, SPEC §12): training peak memory at batch 2 at most half of the official
+Targets (issue 15): training peak memory at batch 2 at most half of the official
 20-22 GB per GPU (so <= 10 GB, half of the lower end), and inference faster than the paper's 8.3
 frames per second. Prints PASS / FAIL / MISSING per case; exits 0 (the script reports, it does not
 gate), or 2 when the JSON file cannot be read.

@@ -25,7 +25,7 @@ inference (``lcps_model.evaluate.predict_batch``: network + panoptic grouping) p
 
 Usage: python benchmarks/train_bench.py [--presets tiny nuscenes-baseline] [--batches 1]
        [--frames random real] [--steps 1] [--warmup 1] [--device cpu] [--threads N]
-       [--backend auto|torch|spconv ...] [--infer] [--pairs] [--no-levels] [--json PATH]
+       [--backend auto|torch|spconv ...] [--infer] [--pairs] [--no-levels] [--json PATH] [--image-hw H W]
 The nuScenes presets take about a minute per step on one CPU thread: use --steps 1 --warmup 0.
 """
 
@@ -78,7 +78,8 @@ def random_labels(n: int, num_classes: int, things: tuple[int, ...], gen: torch.
     return sem, inst
 
 
-def random_sample(index: int, cfg, images: bool, gen: torch.Generator) -> FrameSample:
+def random_sample(index: int, cfg, images: bool, gen: torch.Generator,
+                  image_hw: tuple[int, int] = IMAGE_HW) -> FrameSample:
     xyz, intensity = lidar_frame(gen)
     n = xyz.shape[0]
     sem, inst = random_labels(n, cfg.num_classes, cfg.thing_classes, gen)
@@ -87,7 +88,7 @@ def random_sample(index: int, cfg, images: bool, gen: torch.Generator) -> FrameS
         pair_camera = torch.randint(0, CAMERAS, (pair_point.shape[0],), generator=gen)
         # Inside [0, W - 1] x [0, H - 1], as the prep's projection keeps them.
         pair_uv = torch.rand(pair_point.shape[0], 2, generator=gen) * (torch.tensor(CAMERA_WH, dtype=torch.float32) - 1)
-        imgs = torch.randint(0, 256, (CAMERAS, 3, *IMAGE_HW), generator=gen, dtype=torch.uint8)
+        imgs = torch.randint(0, 256, (CAMERAS, 3, *image_hw), generator=gen, dtype=torch.uint8)
     else:
         pair_point = pair_camera = torch.zeros(0, dtype=torch.int64)
         pair_uv, imgs = torch.zeros(0, 2), None
@@ -128,7 +129,8 @@ def set_backend(net: torch.nn.Module, backend: str) -> int:
 
 
 def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, device: str, backend: str,
-             infer: bool, work: Path, levels: bool = True, infer_reps: int = 3) -> dict:
+             infer: bool, work: Path, levels: bool = True, infer_reps: int = 3,
+             image_hw: tuple[int, int] = IMAGE_HW) -> dict:
     """Time ``steps`` training steps after ``warmup`` untimed ones; returns the figures as a dict."""
     gen = torch.Generator().manual_seed(0)
     dev = torch.device(device)
@@ -142,7 +144,7 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
     if frame == "real":
         samples = [real_sample(work, cfg, cfg.uses_images, gen)] * batch_size
     else:
-        samples = [random_sample(i, cfg, cfg.uses_images, gen) for i in range(batch_size)]
+        samples = [random_sample(i, cfg, cfg.uses_images, gen, image_hw) for i in range(batch_size)]
     batch = collate_frames(samples).to(dev)
     cuda = dev.type == "cuda"
 
@@ -266,6 +268,8 @@ def main() -> None:
                         help="sparse conv backend(s) set on every sparse conv module")
     parser.add_argument("--infer", action="store_true", help="also time inference per frame")
     parser.add_argument("--infer-reps", type=int, default=3, help="timed inference passes (after one warm-up)")
+    parser.add_argument("--image-hw", type=int, nargs=2, default=list(IMAGE_HW), metavar=("H", "W"),
+                        help="stored image size of the random frames of fused presets")
     parser.add_argument("--pairs", action="store_true", help="list the pairs of every kernel offset")
     parser.add_argument("--no-levels", action="store_true", help="skip the counted and profiled step")
     parser.add_argument("--json", type=Path, default=None, help="also write every case's figures to this file")
@@ -277,7 +281,7 @@ def main() -> None:
     if args.single:
         res = run_case(args.presets[0], args.batches[0], args.frames[0], args.steps, args.warmup, args.device,
                        args.backend[0], args.infer, args.work, levels=not args.no_levels,
-                       infer_reps=args.infer_reps)
+                       infer_reps=args.infer_reps, image_hw=tuple(args.image_hw))
         print(json.dumps(res))
         return
     results: list[dict] = []
@@ -288,7 +292,8 @@ def main() -> None:
                     cmd = [sys.executable, __file__, "--single", "--presets", preset, "--batches", str(b),
                            "--frames", frame, "--steps", str(args.steps), "--warmup", str(args.warmup),
                            "--device", args.device, "--threads", str(args.threads), "--backend", backend,
-                           "--work", str(args.work), "--infer-reps", str(args.infer_reps)] + \
+                           "--work", str(args.work), "--infer-reps", str(args.infer_reps),
+                           "--image-hw", *map(str, args.image_hw)] + \
                           (["--infer"] if args.infer else []) + \
                           (["--no-levels"] if args.no_levels else [])
                     proc = subprocess.run(cmd, capture_output=True, text=True)

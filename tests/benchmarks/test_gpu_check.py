@@ -28,8 +28,7 @@ def test_dry_run_runs_every_step_and_reports_targets(tmp_path: Path):
     for r in results:
         assert r["s_per_step"] > 0 and r["peak_MiB"] > 0 and r["infer_s_per_frame"] > 0 and r["points"] == 2 * 34720
     # One memory line and one inference line per case, each with a verdict.
-    verdicts = [line.split()[0] for line in out.splitlines() if "training peak" in line or "inference" in line
-                and "FPS" in line]
+    verdicts = [line.split()[0] for line in out.splitlines() if line.split()[:1] in (["PASS"], ["FAIL"], ["MISSING"])]
     assert len(verdicts) == 4 and set(verdicts) <= {"PASS", "FAIL"}
 
 
