@@ -62,7 +62,8 @@ else
   TORCH_CUDA=$($PY -c 'import torch; print(torch.version.cuda or "")')
   if ! $PY -c 'import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)'; then
     echo "[gpu_check] torch $($PY -c 'import torch; print(torch.__version__)') in $VENV sees no CUDA device" \
-         "(built for CUDA '${TORCH_CUDA}'); on a GPU machine set LCPS_TORCH_INDEX to an index of CUDA builds" >&2
+         "(${TORCH_CUDA:+built for CUDA $TORCH_CUDA}${TORCH_CUDA:-a CPU build}); on a GPU machine with a CPU build," \
+         "remove $VENV and set LCPS_TORCH_INDEX to a pip index of CUDA builds of torch 2.13.0" >&2
     exit 1
   fi
   # spconv 2.x wheels are per CUDA minor; a cu12x wheel runs under any CUDA 12/13 driver and beside
