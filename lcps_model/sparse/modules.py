@@ -13,6 +13,7 @@ from typing import Any, Optional, Sequence, Union
 
 import torch
 from torch import nn
+from torch.profiler import record_function
 
 from lcps_model.sparse.backend import BACKENDS, resolve_backend, spconv_module
 from lcps_model.sparse.function import sparse_conv_features
@@ -102,12 +103,20 @@ class _SparseConvBase(nn.Module):
         if self.conv1x1:
             out = torch.mm(feats, self.weight.reshape(self.out_channels, self.in_channels).t())
             return x.replace_feature(out + self.bias if self.bias is not None else out)
-        rulebook, indice_dict = self._rulebook(x)
+        with record_function("lcps_rulebook@" + "x".join(str(d) for d in x.spatial_shape)):
+            rulebook, indice_dict = self._rulebook(x)
         out = sparse_conv_features(feats, self.weight, rulebook, rulebook.out_indices.shape[0])
         if self.bias is not None:
             out = out + self.bias
         return SparseConvTensor._trusted(out, rulebook.out_indices, rulebook.out_spatial_shape,
                                          x.batch_size, indice_dict)
+
+    def rulebook(self, x: SparseConvTensor) -> Optional[Rulebook]:
+        """The torch-backend rulebook this layer uses on ``x`` (cached under its key, or built),
+        for counting sites and pairs; None for 1x1x1 convs, which need none. ``x`` is not changed."""
+        if self.conv1x1:
+            return None
+        return self._rulebook(x)[0]
 
     def _cached(self, x: SparseConvTensor) -> Optional[Rulebook]:
         data = x.find_indice_pair(self.indice_key)
@@ -149,11 +158,22 @@ class _SparseConvBase(nn.Module):
                                  f"{list(data.spatial_shape)} with {data.indices.shape[0]} sites, input "
                                  f"has {list(shape)} with {n_sites}")
             return data, dict(x.indice_dict)
+        # Rulebooks of the same sites under other keys (spconv rebuilds these per key; reusing them
+        # gives the same pairs): the sites are then known unique, their lookup table exists, and an
+        # equal or larger submanifold kernel already holds this kernel's pairs.
+        same_sites = [r for r in x.indice_dict.values() if isinstance(r, Rulebook)
+                      and r.indices is x.indices and r.spatial_shape == shape]
         if self.subm:
-            rulebook = build_subm_rulebook(x.indices, shape, x.batch_size, self.kernel_size, self.dilation)
+            rulebook = _reuse_subm(same_sites, self.kernel_size, self.dilation)
+            if rulebook is None:
+                lookup = next((r.lookup for r in same_sites if r.lookup is not None), None)
+                rulebook = build_subm_rulebook(x.indices, shape, x.batch_size, self.kernel_size, self.dilation,
+                                               lookup=lookup)
         else:
+            checked = bool(same_sites) or any(isinstance(r, Rulebook) and r.out_indices is x.indices
+                                              for r in x.indice_dict.values())
             rulebook = build_conv_rulebook(x.indices, shape, x.batch_size, self.kernel_size, self.stride,
-                                           self.padding, self.dilation)
+                                           self.padding, self.dilation, check_unique=not checked)
         indice_dict = dict(x.indice_dict)
         if self.indice_key is not None:
             indice_dict[self.indice_key] = rulebook
@@ -186,6 +206,20 @@ class _SparseConvBase(nn.Module):
         sy = mod(sx)
         return SparseConvTensor._trusted(sy.features, sy.indices, sy.spatial_shape, sy.batch_size,
                                          sy.indice_dict)
+
+
+def _reuse_subm(same_sites: list[Rulebook], kernel_size: tuple[int, int, int],
+                dilation: tuple[int, int, int]) -> Optional[Rulebook]:
+    """A submanifold rulebook for ``kernel_size`` taken from rulebooks of the same sites: an equal
+    one as is, else one cut down from a larger kernel with the same dilation; None if neither."""
+    subm = [r for r in same_sites if r.is_subm and r.dilation == dilation]
+    for r in subm:
+        if r.kernel_size == kernel_size:
+            return r
+    for r in subm:
+        if all(k <= m for k, m in zip(kernel_size, r.kernel_size)):
+            return r.restricted(kernel_size)
+    return None
 
 
 class SubMConv3d(_SparseConvBase):
