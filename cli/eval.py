@@ -15,6 +15,8 @@ from typing import Optional
 
 import typer
 
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Evaluate panoptic predictions (PQ, SQ, RQ, mIoU).")
 
 
@@ -41,6 +43,7 @@ def shards(
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     batch_size: int = typer.Option(2, "--batch-size", min=1, help="frames per forward pass."),
     workers: int = typer.Option(0, min=0, help="DataLoader workers."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="evaluate the first N frames only."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
@@ -52,6 +55,7 @@ def shards(
     from lcps_model.train.distributed import resolve_device
 
     try:
+        apply_threads(resolve_threads(threads, workers))
         dev = resolve_device(device)
         net, state = load_model(checkpoint, dev)
         dataset = ShardDataset(folder, load_images=net.cfg.uses_images)
@@ -73,6 +77,7 @@ def nuscenes(
     predictions: Path = typer.Option(..., help="submission folder: panoptic/<eval_set>/<lidar_token>_panoptic.npz."),
     out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here."),
     min_points: int = typer.Option(15, "--min-points", min=0, help="segments below this size are not FP / FN."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Evaluate a nuScenes panoptic submission folder against the dataset's panoptic ground truth."""
@@ -85,6 +90,7 @@ def nuscenes(
     from schemas.classes import nuscenes_class_info
 
     try:
+        apply_threads(resolve_threads(threads), torch=False)
         pred_dir = predictions / "panoptic" / eval_set
         if not pred_dir.is_dir():
             raise FileNotFoundError(f"{pred_dir}: no prediction folder; expected "
@@ -119,6 +125,7 @@ def semantickitti(
     predictions: Path = typer.Option(..., help="prediction root: sequences/XX/predictions/NNNNNN.label (uint32)."),
     out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here."),
     min_points: int = typer.Option(50, "--min-points", min=0, help="segments below this size are not FP / FN."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Evaluate SemanticKITTI prediction files against the dataset labels (learning map, 19 classes + ignore)."""
@@ -130,6 +137,7 @@ def semantickitti(
     from schemas.classes import semantickitti_class_info
 
     try:
+        apply_threads(resolve_threads(threads), torch=False)
         reader = SemanticKittiReader(root)
         names = [sequence_name(s) for v in sequences for s in v.split(",") if s.strip()]
         refs = reader.keyframes(reader.select_scenes(scenes=names))

@@ -14,6 +14,8 @@ from typing import Optional
 
 import typer
 
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads
+
 app = typer.Typer(add_completion=False, help="Predict shards with a checkpoint; write nuScenes / SemanticKITTI files.")
 
 
@@ -32,6 +34,7 @@ def predict(
     batch_size: int = typer.Option(1, "--batch-size", min=1, help="frames per forward pass (files do not depend on it)."),
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     workers: int = typer.Option(0, min=0, help="DataLoader workers."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     render: int = typer.Option(0, "--render", min=0, help="also write BEV and camera PNGs of the first N frames into OUT/render."),
     meta_task: bool = typer.Option(True, "--meta-task/--no-meta-task",
                                    help="nuScenes submission.json carries meta.task (panoptic); --no-meta-task for a lidarseg upload."),
@@ -42,6 +45,7 @@ def predict(
     from lcps_model.train.distributed import resolve_device
 
     try:
+        apply_threads(resolve_threads(threads, workers))
         summary = export_predictions(checkpoint, shards, out, fmt=fmt, eval_set=eval_set, batch_size=batch_size,
                                      device=resolve_device(device), render=render, workers=workers,
                                      meta_task="segmentation" if meta_task else None, progress=progress)

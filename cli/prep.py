@@ -12,6 +12,8 @@ from typing import Optional
 
 import typer
 
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads
+
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Offline prep: ACPA alignment into Parquet shards.")
 
 
@@ -36,6 +38,7 @@ def nuscenes(
     frames_per_shard: int = typer.Option(16, min=1, help="keyframes of one scene per shard file."),
     jpeg_quality: int = typer.Option(90, help="quality of the re-encoded images."),
     fast_decode: bool = typer.Option(True, "--fast-decode/--full-decode", help="scale <= 0.5: decode JPEGs at half size (DCT scaling) before resizing; --full-decode decodes full size (slower)."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Prep a nuScenes version into shards: ACPA pairs for every keyframe and camera, images re-encoded."""
@@ -44,6 +47,7 @@ def nuscenes(
     from lcps_prep.prep_manifest import format_summary
 
     try:
+        apply_threads(resolve_threads(threads, workers - 1), torch=False)
         config = PrepConfig(
             dataset="nuscenes", root=str(root), version=version, split=split,
             scenes=tuple(scenes) if scenes else None, image_scale=image_scale, min_depth=min_depth,
@@ -78,6 +82,7 @@ def semantickitti(
     on_error: str = typer.Option("fail", help="fail: stop at a bad scan; skip: record it and go on."),
     frames_per_shard: int = typer.Option(16, min=1, help="scans of one sequence per shard file."),
     jpeg_quality: int = typer.Option(90, help="quality of the re-encoded images."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Prep SemanticKITTI sequences into shards: pairs for image_2 / image_3 of every scan, images re-encoded."""
@@ -86,6 +91,7 @@ def semantickitti(
     from lcps_prep.prep_manifest import format_summary
 
     try:
+        apply_threads(resolve_threads(threads, workers - 1), torch=False)
         config = PrepConfig.preset(
             "semantickitti", root=str(root), split=split, scenes=_sequence_list(sequences), image_scale=image_scale,
             min_depth=min_depth, on_error=on_error, frames_per_shard=frames_per_shard, jpeg_quality=jpeg_quality,
@@ -137,12 +143,14 @@ def synth(
     width: Optional[int] = typer.Option(None, min=16, help="camera image width in pixels (default: the preset's)."),
     height: Optional[int] = typer.Option(None, min=16, help="camera image height in pixels (default: the preset's)."),
     overwrite: bool = typer.Option(False, help="replace a previous generated dataset in --out."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
 ) -> None:
     """Generate a labelled dataset with exact truth: nuScenes layout (scenes named after official
     mini-split scenes) or SemanticKITTI layout."""
     from lcps_prep import synth as synth_lib
 
     try:
+        apply_threads(resolve_threads(threads), torch=False)
         if dataset == "nuscenes":
             cfg = synth_lib.SynthConfig.preset(preset)
             names = {"scenes": scenes, "keyframes_per_scene": keyframes}

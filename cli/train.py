@@ -22,6 +22,8 @@ from typing import Optional
 
 import typer
 
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads
+
 app = typer.Typer(add_completion=False, help="Train LCPS (LiDAR-camera panoptic segmentation) on shard folders.")
 
 _DATASET_PRESET = {"nuscenes": "nuscenes", "semantickitti": "semantickitti"}
@@ -63,6 +65,7 @@ def train(
     lr: Optional[float] = typer.Option(None, help="Adam learning rate (paper: 0.004)."),
     seed: Optional[int] = typer.Option(None, help="seeds weights, frame order and augmentation."),
     workers: Optional[int] = typer.Option(None, min=0, help="DataLoader workers (results do not depend on it)."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     resume: bool = typer.Option(False, "--resume", help="continue the run in --out from its last.pt."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="config override key=value (repeatable), e.g. augment.flip_x_prob=0."),
@@ -114,6 +117,7 @@ def train(
             cfg = apply_overrides(cfg, list(set_ or []))
         if workers is not None:
             cfg = dataclasses.replace(cfg, workers=workers)
+        apply_threads(resolve_threads(threads, cfg.workers))
         result = run_training(cfg, shards, out, val_folder=val, resume=resume, device=device,
                               stop_after_steps=stop_after, progress=progress)
     except (ValueError, OSError, NonFiniteLossError) as exc:

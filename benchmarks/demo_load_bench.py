@@ -1,0 +1,84 @@
+"""`make demo` on a quiet machine vs beside one CPU-bound process that this script starts itself.
+
+Runs the Makefile's demo target (generate, prep, inspect, overlay, train, eval, predict, score) into a
+temporary folder three ways:
+
+1. quiet: the CLIs choose their threads (cli/threads.py: usable CPUs - busy CPUs - workers);
+2. loaded: the same, with one competing CPU-bound process (a Python busy loop) running throughout;
+3. loaded, torch's default policy (OMP_NUM_THREADS = every usable CPU), the behaviour before
+   the thread policy (skipped with --no-default-policy).
+
+Target (the issue): loaded within 2x of quiet. On a machine shared with other jobs the quiet run
+is not quiet; the script prints the load average before each run so that the figures can be read.
+
+    .venv/bin/python benchmarks/demo_load_bench.py [--steps 120] [--no-default-policy]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from cli.threads import usable_cpus  # noqa: E402
+
+_BUSY_LOOP = "while True:\n    pass\n"
+
+
+def run_demo(out: Path, steps: int, env: dict[str, str]) -> float:
+    """Seconds of ``make demo`` into ``out`` (raises CalledProcessError with its output on failure)."""
+    start = time.perf_counter()
+    proc = subprocess.run(["make", "-s", "-C", str(REPO), "demo", f"DEMO_DIR={out}", f"DEMO_STEPS={steps}"],
+                          env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"make demo failed (exit {proc.returncode}):\n{proc.stdout[-4000:]}")
+    return time.perf_counter() - start
+
+
+def timed(label: str, out: Path, steps: int, env: dict[str, str], competitor: bool) -> float:
+    hog = subprocess.Popen([sys.executable, "-c", _BUSY_LOOP]) if competitor else None
+    try:
+        if hog is not None:
+            time.sleep(2.0)  # let it register in the load average's first samples
+        load = os.getloadavg()[0]
+        seconds = run_demo(out, steps, env)
+    finally:
+        if hog is not None:
+            hog.kill()
+            hog.wait()
+    print(f"{label:<44} {seconds:8.1f} s   (load average at start {load:.2f})", flush=True)
+    return seconds
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=120, help="DEMO_STEPS (training steps; the Makefile's default 120).")
+    parser.add_argument("--no-default-policy", dest="default_policy", action="store_false",
+                        help="skip the loaded run with torch's default thread count.")
+    args = parser.parse_args(argv)
+    base_env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
+    work = Path(tempfile.mkdtemp(prefix="lcps_demo_load_"))
+    print(f"make demo, DEMO_STEPS={args.steps}, {usable_cpus()} usable CPUs, competitor: one Python busy loop")
+    try:
+        quiet = timed("quiet (thread policy)", work / "quiet", args.steps, base_env, competitor=False)
+        loaded = timed("1 competing process (thread policy)", work / "loaded", args.steps, base_env, competitor=True)
+        print(f"loaded / quiet = {loaded / quiet:.2f}x (target <= 2x): {'ok' if loaded <= 2 * quiet else 'MISSED'}")
+        if args.default_policy:
+            env = {**base_env, "OMP_NUM_THREADS": str(usable_cpus())}
+            old = timed(f"1 competing process (OMP_NUM_THREADS={usable_cpus()})", work / "old", args.steps, env, competitor=True)
+            print(f"default policy loaded / quiet = {old / quiet:.2f}x")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

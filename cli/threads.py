@@ -1,0 +1,98 @@
+"""Thread counts chosen deliberately: the CPUs this process may use, less those already busy.
+
+torch (and OpenCV) default to one intra-op thread per core. On a machine whose cores are shared with
+other jobs that collapses: every parallel op waits at its barrier for a thread the OS has descheduled,
+so a 2-thread step on 2 busy cores runs many times slower than a 1-thread step. The policy here:
+
+    threads = --threads N                     when given
+            = OMP_NUM_THREADS                 when set in the environment
+            = usable CPUs - busy CPUs - worker processes   (at least 1)
+
+where usable CPUs come from ``os.sched_getaffinity`` (a container's or taskset's limit, not the
+host's core count), busy CPUs are the 1-minute load average of the other jobs (rounded down), and the
+worker processes (DataLoader workers, prep workers) each hold a core of their own.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+THREADS_HELP = ("intra-op threads of this process (torch / OpenCV / Arrow); default: usable CPUs minus busy ones "
+                "(load average) minus worker processes, at least 1 (OMP_NUM_THREADS when set).")
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (``os.sched_getaffinity``; ``os.cpu_count`` where unavailable)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def busy_cpus() -> int:
+    """CPUs kept busy by other jobs now: the 1-minute load average rounded down (0 where unavailable)."""
+    try:
+        return int(math.floor(os.getloadavg()[0]))
+    except (AttributeError, OSError):
+        return 0
+
+
+def default_threads(workers: int = 0, cpus: int | None = None, busy: int | None = None) -> int:
+    """Threads for the main process when ``--threads`` is not given.
+
+    Args:
+        workers: worker processes this command starts besides itself (each takes a CPU).
+        cpus: usable CPUs (default: ``usable_cpus()``).
+        busy: CPUs busy with other work (default: ``busy_cpus()``).
+
+    Returns:
+        OMP_NUM_THREADS when set to a positive integer, else ``max(1, cpus - busy - workers)``.
+    """
+    env = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if env.isdigit() and int(env) > 0:
+        return int(env)
+    cpus = usable_cpus() if cpus is None else cpus
+    busy = busy_cpus() if busy is None else busy
+    return max(1, min(cpus, cpus - busy - max(0, workers)))
+
+
+def resolve_threads(requested: int | None, workers: int = 0) -> int:
+    """``requested`` when given (must be >= 1), else ``default_threads(workers)``.
+
+    Raises:
+        ValueError: requested < 1.
+    """
+    if requested is None:
+        return default_threads(workers)
+    if requested < 1:
+        raise ValueError(f"--threads {requested}: expected a positive number of threads.")
+    return requested
+
+
+def apply_threads(threads: int, torch: bool = True) -> int:
+    """Set the thread pools of this process: OpenCV, Arrow and (``torch=True``) torch intra-op and inter-op.
+
+    Called once by a CLI before any work. ``torch=False`` leaves torch unimported (lcps-prep never
+    imports it). torch's inter-op pool can only be sized before its first use; a later call keeps it.
+
+    Returns:
+        ``threads``.
+    """
+    import cv2
+    import pyarrow as pa
+
+    cv2.setNumThreads(threads)
+    pa.set_cpu_count(threads)
+    if torch:
+        import torch as _torch
+
+        _torch.set_num_threads(threads)
+        try:
+            _torch.set_num_interop_threads(threads)
+        except RuntimeError:  # already started (a second call in the same process)
+            pass
+    return threads
+
+
+__all__ = ["THREADS_HELP", "usable_cpus", "busy_cpus", "default_threads", "resolve_threads", "apply_threads"]

@@ -1,0 +1,61 @@
+"""The thread-count policy of the CLIs (cli/threads.py): hand-computed cases and the --threads option."""
+
+from __future__ import annotations
+
+import pytest
+
+from cli.threads import apply_threads, default_threads, resolve_threads
+
+
+@pytest.fixture(autouse=True)
+def _no_omp_env(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+
+
+@pytest.mark.parametrize(("cpus", "busy", "workers", "expected"), [
+    (2, 0, 0, 2),   # quiet 2-core machine: one thread per core
+    (2, 1, 0, 1),   # one competing job: the free core only
+    (2, 5, 0, 1),   # overloaded: never below one
+    (16, 3, 4, 9),  # DataLoader workers hold a core each
+    (4, 0, 8, 1),
+])
+def test_default_threads_counts_busy_cpus_and_workers(cpus: int, busy: int, workers: int, expected: int) -> None:
+    assert default_threads(workers, cpus=cpus, busy=busy) == expected
+
+
+def test_omp_num_threads_wins_over_the_estimate(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert default_threads(0, cpus=16, busy=0) == 3
+
+
+def test_explicit_threads_and_bad_values() -> None:
+    assert resolve_threads(5, workers=100) == 5
+    assert resolve_threads(None) >= 1
+    with pytest.raises(ValueError, match="--threads 0"):
+        resolve_threads(0)
+
+
+def test_apply_threads_sets_torch_and_opencv() -> None:
+    import cv2
+    import torch
+
+    before_torch, before_cv = torch.get_num_threads(), cv2.getNumThreads()
+    try:
+        apply_threads(1)
+        assert torch.get_num_threads() == 1
+        assert cv2.getNumThreads() == 1
+    finally:
+        torch.set_num_threads(before_torch)
+        cv2.setNumThreads(before_cv)
+
+
+def test_threads_option_on_the_cli(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from cli.prep import app
+
+    bad = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "d"), "--threads", "0"])
+    assert bad.exit_code == 1 and "--threads 0" in bad.output
+    ok = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "d"), "--preset", "test", "--scenes", "scene-0061",
+                                  "--keyframes", "1", "--threads", "1"])
+    assert ok.exit_code == 0, ok.output
