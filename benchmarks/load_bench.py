@@ -15,7 +15,10 @@ decode several times faster than real nuScenes JPEGs and flatter the online path
 serves the real scene-0061 keyframe (LCPS_REALDATA, default ../shared/realdata) ``--frames`` times
 to both paths instead.
 
-Prints samples/s per configuration and the speed-up of shards over the online path (target >= 10x).
+Prints samples/s per configuration and the speed-up of shards over the online path (target >= 10x),
+and the physical floor of a sample with images on one core beside ShardDataset's figure (target
+<= 1.3x): reading the frame's LiDAR row group (points and labels) and its six stored JPEG bytes,
+and decoding the six JPEGs, nothing else (see ``physical_floor``).
 """
 
 from __future__ import annotations
@@ -140,6 +143,44 @@ def throughput(dataset: Dataset, workers: int, collate, repeat: int) -> float:
     return repeat * len(dataset) / (time.perf_counter() - start)
 
 
+_LIDAR_COLUMNS = ["x", "y", "z", "intensity", "lidarseg", "panoptic", "raw_label"]
+
+
+def physical_floor(shards: Path, indices: list[int], repeat: int) -> tuple[float, float]:
+    """Median milliseconds per sample: (floor, ShardDataset with images), measured interleaved.
+
+    The floor reads the frame's points row group (what the LiDAR read of the official path gives:
+    points and labels) and its cameras' JPEG bytes, and decodes the six JPEGs into fresh arrays; no
+    conversion, pairs, label mapping or tensors. ShardDataset(load_images=True)[i] is timed right
+    after it on the same frame, so both see the same machine load (one thread, this process).
+    """
+    from schemas.reader import ShardReader
+
+    reader = ShardReader(shards)
+    dataset = ShardDataset(shards, load_images=True)
+
+    def floor(i: int) -> None:
+        reader.read_table("points", i, columns=_LIDAR_COLUMNS)
+        for blob in reader.read_table("cameras", i, columns=["image"]).column("image").to_pylist():
+            cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR)
+
+    floor_ms, ours_ms = [], []
+    for i in indices:  # warm-up: open files, OS cache
+        floor(i)
+        dataset[i]
+    for _ in range(repeat):
+        for i in indices:
+            t0 = time.perf_counter()
+            floor(i)
+            t1 = time.perf_counter()
+            dataset[i]
+            t2 = time.perf_counter()
+            floor_ms.append(1000.0 * (t1 - t0))
+            ours_ms.append(1000.0 * (t2 - t1))
+    reader.close()
+    return float(np.median(floor_ms)), float(np.median(ours_ms))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", type=Path, default=Path("/tmp/lcps_load_bench"))
@@ -152,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     # Small tensor ops in the main process stall on a busy machine with several intra-op threads;
     # DataLoader workers run with one thread, so both paths are timed with one.
     torch.set_num_threads(1)
+    cv2.setNumThreads(1)
 
     if args.source == "real":
         root, shards, tokens, version = make_real_data(args.work)
@@ -160,6 +202,11 @@ def main(argv: list[str] | None = None) -> int:
         root, shards, tokens, version = make_data(args.work, args.frames)
     n = len(tokens)
     print(f"source {args.source}: {n} samples per pass, {args.repeat} timed passes")
+    frames = len(ShardDataset(shards).tokens)
+    floor_ms, ours_ms = physical_floor(shards, [i % frames for i in range(n)], max(args.repeat, 3))
+    print(f"one sample with images, one core: floor (LiDAR row group + 6 JPEG reads and decodes) {floor_ms:.2f} ms, "
+          f"ShardDataset {ours_ms:.2f} ms: {ours_ms / floor_ms:.2f}x the floor (target <= 1.3x): "
+          f"{'ok' if ours_ms <= 1.3 * floor_ms else 'MISSED'}")
     online = throughput(OnlineDataset(root, version, tokens), 0, lambda b: b, args.repeat)
     print(f"online (devkit projection + 6 full-size JPEG decode/resize), 0 workers: {online:7.2f} samples/s")
     for w in args.workers:

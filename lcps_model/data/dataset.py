@@ -101,7 +101,7 @@ class ShardDataset(Dataset):
                 f"{where}: points row group holds {pts.num_rows} rows, the frames table says "
                 f"{self.num_points[index]}; the shard files disagree, re-run `lcps-prep`."
             )
-        xyz = np.stack([pts.column(c).to_numpy() for c in ("x", "y", "z")], axis=1).astype(np.float32)
+        xyz = np.stack([pts.column(c).to_numpy() for c in ("x", "y", "z")], axis=1).astype(np.float32, copy=False)
         intensity = pts.column("intensity").to_numpy().astype(np.float32)
         labels = self._labels(pts, where)
         k = len(self.manifest.cameras)
@@ -165,17 +165,23 @@ class ShardDataset(Dataset):
 
 
 def _decode_images(blobs: list[bytes], slots: list[int], k: int, where: str) -> np.ndarray:
-    decoded = []
+    """Decode a frame's stored JPEGs into one (k, 3, h, w) uint8 RGB array (zeros for absent slots).
+
+    Each image is decoded (BGR, OpenCV's order) and at once split into the R, G, B planes of its slot,
+    then dropped, so one decode buffer is live at a time (the allocator reuses it: no fresh pages per
+    image) and there is no BGR->RGB conversion copy nor a strided HWC->CHW copy.
+    """
+    images = None
     for blob, slot in zip(blobs, slots):
         bgr = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR)
         if bgr is None:
             raise ValueError(f"{where}: camera slot {slot} image bytes are not a decodable JPEG.")
-        decoded.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).transpose(2, 0, 1))
-    shapes = {d.shape for d in decoded}
-    if len(shapes) > 1:
-        raise ValueError(f"{where}: stored images differ in size {sorted(shapes)}; expected one size per frame.")
-    shape = decoded[0].shape if decoded else (3, 1, 1)
-    images = np.zeros((k, *shape), dtype=np.uint8)
-    for img, slot in zip(decoded, slots):
-        images[slot] = img
-    return images
+        if images is None:
+            shape = (k, 3, *bgr.shape[:2])
+            images = np.empty(shape, dtype=np.uint8) if len(set(slots)) == k else np.zeros(shape, dtype=np.uint8)
+        elif bgr.shape[:2] != images.shape[2:]:
+            raise ValueError(f"{where}: stored images differ in size ({bgr.shape[1]}x{bgr.shape[0]} in camera slot {slot}, "
+                             f"{images.shape[3]}x{images.shape[2]} before); expected one size per frame.")
+        plane = images[slot]
+        cv2.split(bgr, [plane[2], plane[1], plane[0]])
+    return images if images is not None else np.zeros((k, 3, 1, 1), dtype=np.uint8)
