@@ -87,3 +87,21 @@ def test_dataset_errors_name_the_problem(tmp_path):
         ds.read_frame(0)
     with pytest.raises(FileNotFoundError, match="manifest"):
         ShardDataset(tmp_path / "nowhere")
+
+
+def test_decoded_images_are_the_stored_jpegs_in_rgb_planes():
+    import cv2
+
+    from lcps_model.data.dataset import _decode_images
+
+    rng = np.random.default_rng(0)
+    pictures = [rng.integers(0, 256, (12, 20, 3), dtype=np.uint8) for _ in range(2)]
+    blobs = [cv2.imencode(".jpg", p)[1].tobytes() for p in pictures]
+    images = _decode_images(blobs, [2, 0], 3, "here")
+    for blob, slot in zip(blobs, [2, 0]):
+        bgr = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR)
+        np.testing.assert_array_equal(images[slot], bgr[:, :, ::-1].transpose(2, 0, 1))
+    assert images.shape == (3, 3, 12, 20) and not images[1].any()  # absent slot: zeros
+    small = cv2.imencode(".jpg", pictures[0][:6])[1].tobytes()
+    with pytest.raises(ValueError, match="differ in size"):
+        _decode_images([blobs[0], small], [0, 1], 2, "here")
