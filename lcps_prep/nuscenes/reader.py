@@ -23,9 +23,11 @@ CAMERAS: tuple[str, ...] = (
 class NuScenesReader:
     """Index of one nuScenes version folder, ``<root>/<version>/*.json``.
 
-    The tables are read once. sample_data and ego_pose are filtered while streaming so that only
-    LIDAR_TOP and camera keyframes and their ego poses are held (a few hundred thousand records for
-    trainval), which makes ``load_frame`` a handful of dict look-ups plus file reads.
+    The small tables are read at construction. sample_data and ego_pose are read when ``keyframes``
+    names scenes, and then only the records of those scenes' samples are decoded (a byte search of
+    the files, see table_filter): LIDAR_TOP and camera keyframes and their ego poses, so opening
+    v1.0-trainval for one scene costs one pass over the bytes rather than decoding 5 M records.
+    ``load_frame`` is then a handful of dict look-ups plus file reads.
 
     Args:
         root: the dataset root (holds ``samples/`` and the version folder).
@@ -62,20 +64,13 @@ class NuScenesReader:
                            f"calibrated_sensor {token!r} field sensor_token")["channel"]
             for token, rec in self._calib.items()
         }
-        wanted = {LIDAR_CHANNEL, *CAMERAS}
-        self._sd = load_table(self._paths["sample_data"], keep=self._is_wanted_keyframe(wanted))
-        # (sample_token, channel) -> keyframe sample_data token
-        self._keyframe: dict[tuple[str, str], str] = {}
-        for token, rec in self._sd.items():
-            key = (rec["sample_token"], self._channel_of_calib[rec["calibrated_sensor_token"]])
-            if key in self._keyframe:
-                raise PrepError(
-                    f"{self._paths['sample_data']}: sample {key[0]!r} has two {key[1]} keyframes "
-                    f"({self._keyframe[key]!r} and {token!r}); expected one per channel. Re-extract the metadata."
-                )
-            self._keyframe[key] = token
-        needed_poses = {rec["ego_pose_token"] for rec in self._sd.values()}
-        self._ego = load_table(self._paths["ego_pose"], keep=lambda r: r.get("token") in needed_poses)
+        # sample_data and ego_pose (2.6 M records each in trainval) are read for the samples of the
+        # scenes asked for, when they are asked for (keyframes), never all of them up front.
+        self._sd: dict[str, dict] = {}
+        self._ego: dict[str, dict] = {}
+        self._keyframe: dict[tuple[str, str], str] = {}  # (sample_token, channel) -> keyframe sample_data token
+        self._loaded_samples: set[str] = set()
+        self._loaded_all = False
         self._scene_by_name = {rec["name"]: token for token, rec in self._scene.items()}
         self._labels = {
             name: load_table(table_path(self.version_dir, name)) if table_path(self.version_dir, name).is_file() else None
@@ -101,6 +96,70 @@ class NuScenesReader:
             return self._channel_of_calib[calib] in channels
 
         return keep
+
+    def _load_samples(self, sample_tokens: set[str] | None) -> None:
+        """Read the LIDAR_TOP / camera keyframes of these samples (None: of every sample) and their ego poses."""
+        if self._loaded_all:
+            return
+        todo = None if sample_tokens is None else sample_tokens - self._loaded_samples
+        if todo is not None and not todo:
+            return
+        wanted = {LIDAR_CHANNEL, *CAMERAS}
+        select = None if todo is None or len(todo) == len(self._sample) else ("sample_token", todo)
+        sd = load_table(self._paths["sample_data"], keep=self._is_wanted_keyframe(wanted), select=select)
+        sd = {token: rec for token, rec in sd.items() if token not in self._sd}
+        for token, rec in sd.items():
+            key = (rec["sample_token"], self._channel_of_calib[rec["calibrated_sensor_token"]])
+            if key in self._keyframe:
+                raise PrepError(
+                    f"{self._paths['sample_data']}: sample {key[0]!r} has two {key[1]} keyframes "
+                    f"({self._keyframe[key]!r} and {token!r}); expected one per channel. Re-extract the metadata."
+                )
+            self._keyframe[key] = token
+        self._sd.update(sd)
+        poses = {rec["ego_pose_token"] for rec in sd.values()} - self._ego.keys()
+        if poses:
+            self._ego.update(load_table(self._paths["ego_pose"], keep=lambda r: r.get("token") in poses,
+                                        select=("token", poses)))
+        if todo is None or select is None:
+            self._loaded_all = True
+        else:
+            self._loaded_samples |= todo
+
+    def _scene_samples(self, name: str) -> list[str]:
+        """Sample tokens of a scene from its first_sample_token along the next links (checked, time order).
+
+        Raises:
+            PrepError: unknown scene, broken or looping chain, a chain that misses last_sample_token.
+        """
+        sample_path = self._paths["sample"]
+        if name not in self._scene_by_name:
+            raise PrepError(f"{self._paths['scene']}: no scene named {name!r}; it holds {preview(self.scene_names)}.")
+        scene_token = self._scene_by_name[name]
+        scene = self._scene[scene_token]
+        tokens: list[str] = []
+        token, previous, seen, last_time = scene["first_sample_token"], f"scene {name!r} first_sample_token", set(), None
+        while token:
+            if token in seen:
+                raise PrepError(f"{sample_path}: the sample chain of scene {name!r} loops at {token!r}; re-extract the metadata.")
+            seen.add(token)
+            sample = resolve(self._sample, token, sample_path, previous)
+            if sample["scene_token"] != scene_token:
+                raise PrepError(
+                    f"{sample_path}: sample {token!r} reached from scene {name!r} belongs to scene "
+                    f"{sample['scene_token']!r}; the next links are broken: re-extract the metadata."
+                )
+            if last_time is not None and sample["timestamp"] < last_time:
+                raise PrepError(f"{sample_path}: sample {token!r} of scene {name!r} is earlier than its predecessor.")
+            tokens.append(token)
+            last_time, previous = sample["timestamp"], f"sample {token!r} field next"
+            token = sample["next"]
+        if scene["last_sample_token"] and tokens and tokens[-1] != scene["last_sample_token"]:
+            raise PrepError(
+                f"{sample_path}: the chain of scene {name!r} ends at {tokens[-1]!r}, not at its last_sample_token "
+                f"{scene['last_sample_token']!r}; frames would be missed. Re-extract the metadata."
+            )
+        return tokens
 
     @property
     def cameras(self) -> tuple[str, ...]:
@@ -151,26 +210,11 @@ class NuScenesReader:
         Raises:
             PrepError: unknown scene, broken or looping sample chain, a sample without a LIDAR_TOP keyframe.
         """
+        chains = [(name, self._scene_samples(name)) for name in scene_names]
+        self._load_samples({t for _, tokens in chains for t in tokens})
         refs: list[FrameRef] = []
-        sample_path = self._paths["sample"]
-        for name in scene_names:
-            if name not in self._scene_by_name:
-                raise PrepError(f"{self._paths['scene']}: no scene named {name!r}; it holds {preview(self.scene_names)}.")
-            scene_token = self._scene_by_name[name]
-            scene = self._scene[scene_token]
-            token, previous, seen, last_time = scene["first_sample_token"], f"scene {name!r} first_sample_token", set(), None
-            while token:
-                if token in seen:
-                    raise PrepError(f"{sample_path}: the sample chain of scene {name!r} loops at {token!r}; re-extract the metadata.")
-                seen.add(token)
-                sample = resolve(self._sample, token, sample_path, previous)
-                if sample["scene_token"] != scene_token:
-                    raise PrepError(
-                        f"{sample_path}: sample {token!r} reached from scene {name!r} belongs to scene "
-                        f"{sample['scene_token']!r}; the next links are broken: re-extract the metadata."
-                    )
-                if last_time is not None and sample["timestamp"] < last_time:
-                    raise PrepError(f"{sample_path}: sample {token!r} of scene {name!r} is earlier than its predecessor.")
+        for name, tokens in chains:
+            for token in tokens:
                 lidar = self._keyframe.get((token, LIDAR_CHANNEL))
                 if lidar is None:
                     raise PrepError(
@@ -178,13 +222,6 @@ class NuScenesReader:
                         f"every sample needs one. Re-extract the metadata."
                     )
                 refs.append(FrameRef(lidar_token=lidar, scene_name=name))
-                last_time, previous = sample["timestamp"], f"sample {token!r} field next"
-                last_token, token = token, sample["next"]
-            if scene["last_sample_token"] and last_token != scene["last_sample_token"]:
-                raise PrepError(
-                    f"{sample_path}: the chain of scene {name!r} ends at {last_token!r}, not at its last_sample_token "
-                    f"{scene['last_sample_token']!r}; frames would be missed. Re-extract the metadata."
-                )
         return refs
 
     def load_frame(self, lidar_token: str) -> LidarFrame:
@@ -201,6 +238,8 @@ class NuScenesReader:
             PrepError: unknown token, unresolved references, bad quaternions, bad or missing files.
         """
         sd_path = self._paths["sample_data"]
+        if lidar_token not in self._sd:
+            self._load_samples(None)  # a token not from keyframes(): read every keyframe once
         sd = self._sd.get(lidar_token)
         if sd is None or self._channel_of_calib[sd["calibrated_sensor_token"]] != LIDAR_CHANNEL:
             what = "is not a keyframe sample_data token" if sd is None else \

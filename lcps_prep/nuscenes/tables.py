@@ -7,6 +7,7 @@ from pathlib import Path
 
 from lcps_prep.errors import PrepError
 from lcps_prep.nuscenes.json_stream import iter_json_records
+from lcps_prep.nuscenes.table_filter import FilterFallback, select_records
 
 # Fields every record of a table must carry for the reader; records keep only these.
 TABLE_FIELDS: dict[str, tuple[str, ...]] = {
@@ -52,6 +53,7 @@ def load_table(
     path: Path,
     keep: Callable[[dict], bool] | None = None,
     fields: Iterable[str] | None = None,
+    select: tuple[str, set[str]] | None = None,
 ) -> dict[str, dict]:
     """Index a table by token, optionally keeping a subset of its records.
 
@@ -60,6 +62,8 @@ def load_table(
         keep: predicate on a (full) record; records it rejects are dropped before indexing.
         fields: fields every kept record must have and keeps (default: TABLE_FIELDS of the table).
             OPTIONAL_FIELDS of the table are kept too where present.
+        select: (field, values): only records whose string ``field`` is in ``values`` are decoded at
+            all (a byte search, see table_filter; the others are never parsed), then ``keep`` applies.
 
     Returns:
         dict token -> record holding only the kept fields, in file order.
@@ -69,8 +73,25 @@ def load_table(
     """
     wanted = tuple(fields) if fields is not None else TABLE_FIELDS[path.stem]
     optional = OPTIONAL_FIELDS.get(path.stem, ())
+    try:
+        return _index(path, _records(path, select), keep, wanted, optional)
+    except FilterFallback:
+        # An unexpected layout for the byte search: decode every record, keep the same ones.
+        field, values = select
+        return _index(path, (r for r in iter_json_records(path) if r.get(field) in values), keep, wanted, optional)
+
+
+def _records(path: Path, select: tuple[str, set[str]] | None) -> Iterable[dict]:
+    if select is None:
+        return iter_json_records(path)
+    field, values = select
+    return select_records(path, field, values)
+
+
+def _index(path: Path, records: Iterable[dict], keep: Callable[[dict], bool] | None, wanted: tuple[str, ...],
+           optional: tuple[str, ...]) -> dict[str, dict]:
     out: dict[str, dict] = {}
-    for record in iter_json_records(path):
+    for record in records:
         if keep is not None and not keep(record):
             continue
         missing = [f for f in wanted if f not in record]

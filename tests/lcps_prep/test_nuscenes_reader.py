@@ -188,8 +188,9 @@ def test_unresolved_ego_pose_token(real_copy: Path):
 
 def test_unresolved_calibrated_sensor_token(real_copy: Path):
     edit_table(real_copy, "sample_data", set_field(REAL_LIDAR, "calibrated_sensor_token", "no-such-calib"))
+    reader = NuScenesReader(real_copy, "v1.0-mini")  # sample_data is read for the scenes asked for
     with pytest.raises(PrepError, match=r"calibrated_sensor\.json: no record with token 'no-such-calib'"):
-        NuScenesReader(real_copy, "v1.0-mini")
+        reader.keyframes(reader.select_scenes())
 
 
 def test_broken_sample_chain(fake_nuscenes):
