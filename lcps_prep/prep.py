@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Protocol, Sequence
@@ -101,8 +102,14 @@ def open_reader(config: PrepConfig) -> FrameReader:
     raise PrepError(f"unknown dataset {config.dataset!r}; lcps-prep supports 'nuscenes' and 'semantickitti'.")
 
 
-def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out: Path, on_frame: Callable[[], None] | None = None) -> dict:
-    """Load, align and encode every frame of a shard, then write it (raises PrepError under on_error='fail')."""
+def shard_frames(
+    reader: FrameReader, plan: ShardPlan, config: PrepConfig, on_frame: Callable[[], None] | None = None
+) -> tuple[list, list[int], list[dict]]:
+    """Load, align and encode every frame of a shard (raises PrepError under on_error='fail').
+
+    Returns:
+        (frame tables, their positions in the run's keyframe list, skipped frames) for write_shard.
+    """
     done, indices, skipped = [], [], []
     for k, ref in enumerate(plan.frames):
         try:
@@ -114,7 +121,31 @@ def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out:
             skipped.append({"lidar_token": ref.lidar_token, "scene_name": ref.scene_name, "reason": str(exc)})
         if on_frame is not None:
             on_frame()
-    return write_shard(out, plan.name, done, indices, skipped)
+    return done, indices, skipped
+
+
+def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out: Path, on_frame: Callable[[], None] | None = None) -> dict:
+    """Load, align and encode every frame of a shard, then write it (raises PrepError under on_error='fail')."""
+    return write_shard(out, plan.name, *shard_frames(reader, plan, config, on_frame))
+
+
+def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: PrepConfig, out: Path,
+                    records: dict[str, dict], on_frame: Callable[[], None]) -> None:
+    """Shards one after another, each shard's write overlapped with the next shard's frames.
+
+    One writer thread, at most one write in flight (so at most two shards' tables are held). Parquet
+    encoding, hashing and fsync release the GIL, so the write runs beside the frame work instead of
+    stalling it; write_shard is the same function either way, so the files are the same bytes.
+    """
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lcps-prep-write") as writer:
+        pending: tuple[str, Future] | None = None
+        for plan in todo:
+            frames = shard_frames(reader, plan, config, on_frame)
+            if pending is not None:
+                records[pending[0]] = pending[1].result()
+            pending = (plan.name, writer.submit(write_shard, out, plan.name, *frames))
+        if pending is not None:
+            records[pending[0]] = pending[1].result()
 
 
 _WORKER: dict[str, Any] = {}
@@ -206,8 +237,7 @@ def run_prep(
     bar = tqdm(total=len(refs), initial=len(refs) - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep", disable=not progress)
     try:
         if workers == 1 or len(todo) <= 1:
-            for plan in todo:
-                records[plan.name] = process_shard(reader, plan, config, out, on_frame=lambda: bar.update(1))
+            _run_in_process(reader, todo, config, out, records, on_frame=lambda: bar.update(1))
         else:
             methods = mp.get_all_start_methods()
             ctx = mp.get_context("fork" if "fork" in methods else "spawn")
@@ -230,4 +260,4 @@ def run_prep(
     return PrepResult(out=out, manifest=manifest, seconds=time.perf_counter() - t0, shards_written=len(todo), shards_reused=reused)
 
 
-__all__ = ["FrameReader", "ShardPlan", "PrepResult", "plan_shards", "open_reader", "process_shard", "run_prep"]
+__all__ = ["FrameReader", "ShardPlan", "PrepResult", "plan_shards", "open_reader", "shard_frames", "process_shard", "run_prep"]
