@@ -6,7 +6,22 @@ preset (1600x900) with a few keyframes is generated first.
 
 Targets (the issue): >= 20 frames/s per worker at image scale 0.4, projection < 5 ms per frame.
 
+End to end (``--e2e``): ``lcps-prep nuscenes --workers 1`` (the CLI, start-up included) on one scene
+of ``--frames`` keyframes written by benchmarks/nuscenes_meta.py around the real keyframe, beside
+the per-frame floor measured on the same frames in the same run (six reduced-size JPEG decodes, six
+640x360 encodes, the projection; target: end to end <= 1.5x the floor) and the emulated official
+online path (load_bench.OnlineDataset: devkit projection chain, six full-size decodes and resizes;
+target >= 2.5x faster). Wall time is what a user waits for; on a machine shared with other jobs it
+is noisy, so CPU seconds are printed too.
+
+Trainval (``--trainval DIR``): metadata of v1.0-trainval size (written into DIR by nuscenes_meta.py
+when absent; ``--trainval-scenes`` for a smaller one); times the emulated devkit table load and
+``lcps-prep nuscenes --scenes <one scene>`` in child processes, with their peak memory (target: the
+prep under 0.15x the devkit load's time, memory no larger than before, about 0.1x the devkit's).
+
     python benchmarks/prep_bench.py [--frames 32] [--workers 1 2]
+    python benchmarks/prep_bench.py --e2e --frames 40
+    python benchmarks/prep_bench.py --trainval /tmp/trainval
 """
 
 from __future__ import annotations
@@ -15,6 +30,8 @@ import argparse
 import dataclasses
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -29,6 +46,7 @@ from lcps_prep.records import FrameRef
 from lcps_prep.shard_writer import write_shard
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
 
 
 class RepeatedReader:
@@ -93,13 +111,135 @@ def stage_breakdown(reader: RepeatedReader, config: PrepConfig, frames: int, out
     return {k: 1000.0 * v / frames for k, v in t.items()}
 
 
+def run_child(command: list[str]) -> dict[str, float]:
+    """Run a command to completion: wall seconds, CPU seconds (user + sys) and peak RSS (MiB) of that child."""
+    start = time.perf_counter()
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - start
+    err = proc.stderr.read().decode(errors="replace")
+    proc.stderr.close()
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(command)} failed (exit {proc.returncode}):\n{err[-3000:]}")
+    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime, "rss_mib": usage.ru_maxrss / 1024.0}
+
+
+def _prep_command(root: Path, scene: str, out: Path) -> list[str]:
+    return [sys.executable, "-m", "cli.prep", "nuscenes", "--root", str(root), "--version", "v1.0-trainval",
+            "--scenes", scene, "--out", str(out), "--workers", "1", "--no-progress"]
+
+
+def floor_ms(reader: NuScenesReader, tokens: list[str], config: PrepConfig) -> dict[str, float]:
+    """Mean ms per frame of the floor's parts on these frames: reduced-size decodes, 640x360 encodes, projection."""
+    import cv2
+
+    from lcps_prep.images import read_image_bgr, stored_size
+
+    t = {"decode": 0.0, "encode": 0.0, "project": 0.0}
+    cpu = 0.0
+    for token in tokens:
+        frame = reader.load_frame(token)
+        c0 = time.process_time()
+        t0 = time.perf_counter()
+        decoded = [read_image_bgr(cam.image_path, reduced=True) for cam in frame.cameras]
+        t1 = time.perf_counter()
+        sizes = [stored_size(cam.width, cam.height, config.image_scale) for cam in frame.cameras]
+        small = [cv2.resize(img, size, interpolation=cv2.INTER_AREA) for img, size in zip(decoded, sizes)]
+        t2 = time.perf_counter()
+        for img in small:
+            cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality])
+        t3 = time.perf_counter()
+        align_frame(frame, config)
+        t4 = time.perf_counter()
+        cpu += time.process_time() - c0 - (t2 - t1)  # the resize is not part of the floor
+        t["decode"] += t1 - t0
+        t["encode"] += t3 - t2
+        t["project"] += t4 - t3
+    return {**{k: 1000.0 * v / len(tokens) for k, v in t.items()}, "cpu": 1000.0 * cpu / len(tokens)}
+
+
+def end_to_end(work: Path, frames: int) -> None:
+    """The CLI on one generated scene of ``frames`` real keyframes vs the floor and the official path, same frames."""
+    from load_bench import OnlineDataset
+    from nuscenes_meta import write_metadata
+
+    root = work / "e2e"
+    write_metadata(root, scenes=1, samples_per_scene=frames, sweeps_per_sample=0, annotations_per_sample=1)
+    reader = NuScenesReader(root, "v1.0-trainval")
+    scene = reader.select_scenes()[0]
+    tokens = [r.lidar_token for r in reader.keyframes([scene])]
+    config = PrepConfig(root=str(root), version="v1.0-trainval")
+    floor_ms(reader, tokens[:2], config)  # warm the OS file cache
+    cli = run_child(_prep_command(root, scene, work / "e2e_out"))
+    parts = floor_ms(reader, tokens, config)
+    floor_cpu = parts.pop("cpu")
+    floor = sum(parts.values())
+    online = OnlineDataset(root, "v1.0-trainval", tokens)
+    c0, t0 = time.process_time(), time.perf_counter()
+    for i in range(len(online)):
+        online[i]
+    official = 1000.0 * (time.perf_counter() - t0) / len(online)
+    official_cpu = 1000.0 * (time.process_time() - c0) / len(online)
+    wall, cpu = 1000.0 * cli["wall"] / frames, 1000.0 * cli["cpu"] / frames
+    print(f"end to end, {frames} real keyframes (one scene), lcps-prep nuscenes --workers 1, start-up included: "
+          f"{wall:.1f} ms/frame wall ({1000.0 / wall:.1f} frames/s), {cpu:.1f} ms/frame CPU")
+    print("floor on the same frames: " + "  ".join(f"{k} {v:.1f} ms" for k, v in parts.items())
+          + f"  = {floor:.1f} ms/frame wall, {floor_cpu:.1f} ms/frame CPU")
+    print(f"emulated official online path on the same frames: {official:.1f} ms/frame wall, {official_cpu:.1f} ms/frame CPU")
+    print(f"end to end / floor: {wall / floor:.2f}x wall, {cpu / floor_cpu:.2f}x CPU (target <= 1.5x): "
+          f"{'ok' if wall <= 1.5 * floor else 'MISSED'}; official / end to end: {official / wall:.2f}x wall, "
+          f"{official_cpu / cpu:.2f}x CPU (target >= 2.5x): {'ok' if official >= 2.5 * wall else 'MISSED'}")
+
+
+def trainval(folder: Path, scenes: int, work: Path) -> None:
+    """Emulated devkit load of trainval-size metadata vs prepping one scene of it (child processes)."""
+    from nuscenes_meta import VERSION, write_metadata
+
+    stamp = folder / f"generated-{scenes}-scenes"
+    if not stamp.is_file():
+        t0 = time.perf_counter()
+        shutil.rmtree(folder / VERSION, ignore_errors=True)
+        write_metadata(folder, scenes=scenes)
+        stamp.write_text("complete\n")
+        print(f"wrote {scenes}-scene metadata into {folder} in {time.perf_counter() - t0:.0f} s")
+    sizes = {p.stem: p.stat().st_size for p in (folder / VERSION).glob("*.json")}
+    print(f"trainval-size metadata: {scenes} scenes, {sum(sizes.values()) / 2**30:.2f} GiB of JSON "
+          f"(sample_data {sizes['sample_data'] / 2**30:.2f}, ego_pose {sizes['ego_pose'] / 2**30:.2f}, "
+          f"sample_annotation {sizes['sample_annotation'] / 2**30:.2f} GiB)")
+    scene = __import__("json").loads((folder / VERSION / "scene.json").read_text())[0]["name"]
+    run_child([sys.executable, "-c", "import lcps_prep.prep"])  # warm imports and the OS cache of the code
+    prep = run_child(_prep_command(folder, scene, work / "trainval_out"))
+    devkit = run_child([sys.executable, str(REPO / "benchmarks" / "nuscenes_meta.py"), "--out", str(folder), "--devkit-load"])
+    prep2 = run_child(_prep_command(folder, scene, work / "trainval_out2"))
+    best = min((prep, prep2), key=lambda r: r["wall"])
+    print(f"emulated devkit table load: {devkit['wall']:.1f} s wall, {devkit['cpu']:.1f} s CPU, peak {devkit['rss_mib']:.0f} MiB")
+    print(f"lcps-prep nuscenes --scenes {scene} (one scene, prep included): {best['wall']:.1f} s wall, {best['cpu']:.1f} s CPU, "
+          f"peak {best['rss_mib']:.0f} MiB  (runs before and after the devkit load: {prep['wall']:.1f}, {prep2['wall']:.1f} s)")
+    print(f"one scene / devkit load: {best['wall'] / devkit['wall']:.3f}x wall, {best['cpu'] / devkit['cpu']:.3f}x CPU "
+          f"(target < 0.15x): {'ok' if best['wall'] < 0.15 * devkit['wall'] else 'MISSED'}; memory {best['rss_mib'] / devkit['rss_mib']:.3f}x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=32)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--image-scale", type=float, default=0.4)
     parser.add_argument("--full-decode", dest="fast_decode", action="store_false", help="PrepConfig.fast_decode=False (full-size JPEG decode)")
+    parser.add_argument("--e2e", action="store_true", help="end to end CLI run vs floor vs official path (only that).")
+    parser.add_argument("--trainval", type=Path, default=None, help="trainval-size metadata folder (written when absent; only that).")
+    parser.add_argument("--trainval-scenes", type=int, default=850)
     args = parser.parse_args()
+    if args.e2e or args.trainval is not None:
+        work = Path(tempfile.mkdtemp(prefix="lcps_prep_bench_"))
+        try:
+            if args.e2e:
+                end_to_end(work, args.frames)
+            if args.trainval is not None:
+                trainval(args.trainval, args.trainval_scenes, work)
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        return
     work = Path(tempfile.mkdtemp(prefix="lcps_prep_bench_"))
     try:
         reader, root = _reader(work, args.frames)

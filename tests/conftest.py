@@ -17,6 +17,15 @@ FAKE_CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "C
 FAKE_IMAGE_SIZE = (32, 18)  # width, height
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """One deliberate thread count for the whole session (cli/threads.py's policy: usable CPUs minus
+    busy ones), fixed before torch is imported so that torch, and the CLIs the tests run in-process,
+    all use it: on a busy machine `make test` then slows down instead of collapsing."""
+    from cli.threads import default_threads
+
+    os.environ.setdefault("OMP_NUM_THREADS", str(default_threads()))
+
+
 @pytest.fixture(scope="session")
 def realdata() -> Path:
     """The real-data folder: env LCPS_REALDATA, default ``<repo>/../shared/realdata``; skips when absent."""

@@ -51,7 +51,7 @@ def _pattern(field: str, values: set[bytes]) -> tuple[re.Pattern[bytes], bool]:
     return re.compile(key + rb"([^\"\\]*)\""), False
 
 
-def select_records(path: Path, field: str, values: Iterable[str], chunk_bytes: int = 1 << 26) -> Iterator[dict]:
+def select_records(path: Path, field: str, values: Iterable[str], chunk_bytes: int = 1 << 24) -> Iterator[dict]:
     """Yield, in file order, the records of a JSON array of flat objects whose string ``field`` is in ``values``.
 
     Args:
@@ -81,17 +81,16 @@ def select_records(path: Path, field: str, values: Iterable[str], chunk_bytes: i
                 end = len(data)
             else:
                 end = data.rfind(b"}") + 1  # records are flat: the last '}' closes a record
-            region = data[:end]
-            for m in pattern.finditer(region):
+            for m in pattern.finditer(data, 0, end):
                 value = m.group(1)
                 if not exact and value not in wanted:
                     continue
-                start = region.rfind(b"{", 0, m.start())
-                stop = region.find(b"}", m.end())
+                start = data.rfind(b"{", 0, m.start())
+                stop = data.find(b"}", m.end(), end)
                 if start < 0 or stop < 0:
                     raise FilterFallback(f"{path}: a match at byte {m.start()} is not inside a record")
                 try:
-                    record = json.loads(region[start : stop + 1])
+                    record = json.loads(data[start : stop + 1])
                 except ValueError:
                     raise FilterFallback(f"{path}: the record around byte {m.start()} is not a flat object") from None
                 if not isinstance(record, dict) or record.get(field) != value.decode():
