@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -30,7 +31,8 @@ sys.path.insert(0, str(REPO))
 
 from cli.threads import usable_cpus  # noqa: E402
 
-_BUSY_LOOP = "while True:\n    pass\n"
+# CPU-bound, and gone with this script however it ends (it checks its parent every ~10^6 steps).
+_BUSY_LOOP = "import os\nparent = os.getppid()\nwhile os.getppid() == parent:\n    for _ in range(1_000_000):\n        pass\n"
 
 
 def run_demo(out: Path, steps: int, env: dict[str, str]) -> float:
@@ -64,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-default-policy", dest="default_policy", action="store_false",
                         help="skip the loaded run with torch's default thread count.")
     args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # run the clean-up below when killed
     base_env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
     work = Path(tempfile.mkdtemp(prefix="lcps_demo_load_"))
     print(f"make demo, DEMO_STEPS={args.steps}, {usable_cpus()} usable CPUs, competitor: one Python busy loop")
