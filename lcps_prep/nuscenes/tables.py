@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -81,11 +82,24 @@ def load_table(
         return _index(path, (r for r in iter_json_records(path) if r.get(field) in values), keep, wanted, optional)
 
 
+WHOLE_FILE_BYTES = 1 << 25
+"""Tables up to this size (trainval's sample, calibrated_sensor, lidarseg, panoptic: 4-8 MB) are decoded
+in one ``json.loads`` (C decoder, about 5x faster than record by record); larger ones are streamed."""
+
+
 def _records(path: Path, select: tuple[str, set[str]] | None) -> Iterable[dict]:
-    if select is None:
-        return iter_json_records(path)
-    field, values = select
-    return select_records(path, field, values)
+    if select is not None:
+        field, values = select
+        return select_records(path, field, values)
+    if path.stat().st_size <= WHOLE_FILE_BYTES:
+        try:
+            records = json.loads(path.read_bytes())
+        except ValueError:
+            records = None
+        if isinstance(records, list) and all(isinstance(r, dict) for r in records):
+            return records
+    # Large, or damaged: the streaming decoder (its errors name the position of the damage).
+    return iter_json_records(path)
 
 
 def _index(path: Path, records: Iterable[dict], keep: Callable[[dict], bool] | None, wanted: tuple[str, ...],
