@@ -47,14 +47,15 @@ def nuscenes(
     from lcps_prep.prep_manifest import format_summary
 
     try:
-        apply_threads(resolve_threads(threads, workers - 1), torch=False)
+        threads = apply_threads(resolve_threads(threads, workers - 1), torch=False)
         config = PrepConfig(
             dataset="nuscenes", root=str(root), version=version, split=split,
             scenes=tuple(scenes) if scenes else None, image_scale=image_scale, min_depth=min_depth,
             compensation=not no_compensation, on_error=on_error, frames_per_shard=frames_per_shard,
             jpeg_quality=jpeg_quality, fast_decode=fast_decode,
         )
-        result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress)
+        result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress,
+                          threads=threads)
     except (ValueError, OSError) as exc:  # PrepError, SchemaVersionError and missing files are all user-facing
         _fail(exc)
     typer.echo(format_summary(result.manifest, result.seconds, result.shards_written, result.shards_reused), err=True)
@@ -91,12 +92,13 @@ def semantickitti(
     from lcps_prep.prep_manifest import format_summary
 
     try:
-        apply_threads(resolve_threads(threads, workers - 1), torch=False)
+        threads = apply_threads(resolve_threads(threads, workers - 1), torch=False)
         config = PrepConfig.preset(
             "semantickitti", root=str(root), split=split, scenes=_sequence_list(sequences), image_scale=image_scale,
             min_depth=min_depth, on_error=on_error, frames_per_shard=frames_per_shard, jpeg_quality=jpeg_quality,
         )
-        result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress)
+        result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress,
+                          threads=threads)
     except (ValueError, OSError) as exc:
         _fail(exc)
     typer.echo(format_summary(result.manifest, result.seconds, result.shards_written, result.shards_reused), err=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,15 +118,25 @@ def align_frame(frame: LidarFrame, config: PrepConfig) -> list[CameraAlignment]:
     return [CameraAlignment(camera=c, cam_from_lidar=m, pairs=p) for c, m, p in zip(frame.cameras, transforms, pairs)]
 
 
-def encode_images(frame: LidarFrame, config: PrepConfig) -> list[StoredImage]:
-    """Decode, resize (INTER_AREA) and re-encode every camera image of a frame, in camera order."""
-    images = []
-    for cam in frame.cameras:
+MapFn = Callable[[Callable, Iterable], Iterator]
+"""``map`` or an executor's ``map``: how the cameras of a frame are spread over threads."""
+
+
+def encode_images(frame: LidarFrame, config: PrepConfig, map_fn: MapFn = map) -> list[StoredImage]:
+    """Decode, resize (INTER_AREA) and re-encode every camera image of a frame, in camera order.
+
+    Args:
+        map_fn: ``map`` (one thread), or ``ThreadPoolExecutor.map``: OpenCV's codec and resize release
+            the GIL, so the cameras then run in parallel; each image's bytes do not depend on it.
+    """
+
+    def one(cam: CameraRecord) -> StoredImage:
         data, w_s, h_s = rescale_image_file(
             cam.image_path, cam.width, cam.height, config.image_scale, config.jpeg_quality, config.fast_decode
         )
-        images.append(StoredImage(data=data, width=w_s, height=h_s))
-    return images
+        return StoredImage(data=data, width=w_s, height=h_s)
+
+    return list(map_fn(one, frame.cameras))
 
 
 def _label_column(values: np.ndarray | None, n: int, type_: pa.DataType) -> pa.Array:
@@ -210,10 +221,10 @@ def build_tables(frame: LidarFrame, alignments: list[CameraAlignment], images: l
     )
 
 
-def frame_tables(frame: LidarFrame, config: PrepConfig) -> FrameTables:
-    """check_frame, align_frame, encode_images and build_tables in one call."""
+def frame_tables(frame: LidarFrame, config: PrepConfig, map_fn: MapFn = map) -> FrameTables:
+    """check_frame, align_frame, encode_images (cameras spread by ``map_fn``) and build_tables in one call."""
     check_frame(frame)
-    return build_tables(frame, align_frame(frame, config), encode_images(frame, config), config)
+    return build_tables(frame, align_frame(frame, config), encode_images(frame, config, map_fn), config)
 
 
 __all__ = ["CameraAlignment", "StoredImage", "FrameTables", "check_frame", "align_frame", "encode_images", "build_tables", "frame_tables"]

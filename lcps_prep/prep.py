@@ -103,9 +103,12 @@ def open_reader(config: PrepConfig) -> FrameReader:
 
 
 def shard_frames(
-    reader: FrameReader, plan: ShardPlan, config: PrepConfig, on_frame: Callable[[], None] | None = None
+    reader: FrameReader, plan: ShardPlan, config: PrepConfig, on_frame: Callable[[], None] | None = None,
+    map_fn: Callable = map,
 ) -> tuple[list, list[int], list[dict]]:
     """Load, align and encode every frame of a shard (raises PrepError under on_error='fail').
+
+    ``map_fn`` spreads a frame's cameras over threads (frame_rows.encode_images); the bytes do not depend on it.
 
     Returns:
         (frame tables, their positions in the run's keyframe list, skipped frames) for write_shard.
@@ -113,7 +116,7 @@ def shard_frames(
     done, indices, skipped = [], [], []
     for k, ref in enumerate(plan.frames):
         try:
-            done.append(frame_tables(reader.load_frame(ref.lidar_token), config))
+            done.append(frame_tables(reader.load_frame(ref.lidar_token), config, map_fn))
             indices.append(plan.first_index + k)
         except PrepError as exc:
             if config.on_error == "fail":
@@ -130,22 +133,33 @@ def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out:
 
 
 def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: PrepConfig, out: Path,
-                    records: dict[str, dict], on_frame: Callable[[], None]) -> None:
+                    records: dict[str, dict], on_frame: Callable[[], None], threads: int) -> None:
     """Shards one after another, each shard's write overlapped with the next shard's frames.
 
     One writer thread, at most one write in flight (so at most two shards' tables are held). Parquet
     encoding, hashing and fsync release the GIL, so the write runs beside the frame work instead of
-    stalling it; write_shard is the same function either way, so the files are the same bytes.
+    stalling it; write_shard is the same function either way, so the files are the same bytes. With
+    ``threads`` > 1 a frame's six cameras are decoded, resized and encoded on that many threads
+    (OpenCV's own pool is held at one thread meanwhile, so the CPUs are not oversubscribed).
     """
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lcps-prep-write") as writer:
-        pending: tuple[str, Future] | None = None
-        for plan in todo:
-            frames = shard_frames(reader, plan, config, on_frame)
+    cameras = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="lcps-prep-camera") if threads > 1 else None
+    cv_threads = cv2.getNumThreads()
+    if cameras is not None:
+        cv2.setNumThreads(1)
+    try:
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lcps-prep-write") as writer:
+            pending: tuple[str, Future] | None = None
+            for plan in todo:
+                frames = shard_frames(reader, plan, config, on_frame, map if cameras is None else cameras.map)
+                if pending is not None:
+                    records[pending[0]] = pending[1].result()
+                pending = (plan.name, writer.submit(write_shard, out, plan.name, *frames))
             if pending is not None:
                 records[pending[0]] = pending[1].result()
-            pending = (plan.name, writer.submit(write_shard, out, plan.name, *frames))
-        if pending is not None:
-            records[pending[0]] = pending[1].result()
+    finally:
+        if cameras is not None:
+            cameras.shutdown()
+            cv2.setNumThreads(cv_threads)
 
 
 _WORKER: dict[str, Any] = {}
@@ -196,6 +210,7 @@ def run_prep(
     reader: FrameReader | None = None,
     command: Sequence[str] = (),
     progress: bool = True,
+    threads: int = 1,
 ) -> PrepResult:
     """Write (or resume writing) the shard folder ``out`` for ``config``.
 
@@ -207,6 +222,8 @@ def run_prep(
             inherited by forked workers (or pickled where fork is unavailable).
         command: the command line, recorded in the manifest.
         progress: show a tqdm bar on stderr.
+        threads: with workers=1, threads over which a frame's cameras are spread (the output does not
+            depend on it); worker processes use one each.
 
     Raises:
         PrepError: bad options, a different config in ``out``, or (on_error='fail') a bad frame.
@@ -237,7 +254,7 @@ def run_prep(
     bar = tqdm(total=len(refs), initial=len(refs) - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep", disable=not progress)
     try:
         if workers == 1 or len(todo) <= 1:
-            _run_in_process(reader, todo, config, out, records, on_frame=lambda: bar.update(1))
+            _run_in_process(reader, todo, config, out, records, on_frame=lambda: bar.update(1), threads=max(1, threads))
         else:
             methods = mp.get_all_start_methods()
             ctx = mp.get_context("fork" if "fork" in methods else "spawn")

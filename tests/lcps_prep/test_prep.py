@@ -126,3 +126,12 @@ def test_resume_redoes_damaged_shards_and_refuses_other_configs(tmp_path: Path, 
 def test_prep_never_imports_torch() -> None:
     code = "import cli.prep, lcps_prep.prep, lcps_prep.inspect, lcps_prep.overlay, schemas.reader, schemas.labelmaps; import sys; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+
+
+def test_camera_threads_and_overlapped_writes_do_not_change_the_bytes(tmp_path: Path, fake_nuscenes) -> None:
+    root = fake_nuscenes(scenes=(("scene-0103", 3), ("scene-0061", 4)))
+    cfg = PrepConfig(root=str(root), frames_per_shard=2)
+    one = run_prep(cfg, tmp_path / "t1", workers=1, threads=1, progress=False)
+    run_prep(cfg, tmp_path / "t3", workers=1, threads=3, progress=False)
+    assert len(one.manifest.shards) == 4  # several shards: writes overlapped with the next shard's frames
+    assert folder_bytes(tmp_path / "t1") == folder_bytes(tmp_path / "t3")
