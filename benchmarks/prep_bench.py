@@ -125,9 +125,10 @@ def run_child(command: list[str]) -> dict[str, float]:
     return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime, "rss_mib": usage.ru_maxrss / 1024.0}
 
 
-def _prep_command(root: Path, scene: str, out: Path) -> list[str]:
+def _prep_command(root: Path, scene: str, out: Path, threads: int | None = None) -> list[str]:
     return [sys.executable, "-m", "cli.prep", "nuscenes", "--root", str(root), "--version", "v1.0-trainval",
-            "--scenes", scene, "--out", str(out), "--workers", "1", "--no-progress"]
+            "--scenes", scene, "--out", str(out), "--workers", "1", "--no-progress"] + \
+        ([] if threads is None else ["--threads", str(threads)])
 
 
 def floor_ms(reader: NuScenesReader, tokens: list[str], config: PrepConfig) -> dict[str, float]:
@@ -143,23 +144,23 @@ def floor_ms(reader: NuScenesReader, tokens: list[str], config: PrepConfig) -> d
         c0 = time.process_time()
         t0 = time.perf_counter()
         decoded = [read_image_bgr(cam.image_path, reduced=True) for cam in frame.cameras]
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         sizes = [stored_size(cam.width, cam.height, config.image_scale) for cam in frame.cameras]
         small = [cv2.resize(img, size, interpolation=cv2.INTER_AREA) for img, size in zip(decoded, sizes)]
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         for img in small:
             cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality])
         t3 = time.perf_counter()
         align_frame(frame, config)
         t4 = time.perf_counter()
-        cpu += time.process_time() - c0 - (t2 - t1)  # the resize is not part of the floor
+        cpu += time.process_time() - c0 - (c2 - c1)  # the resize is not part of the floor
         t["decode"] += t1 - t0
         t["encode"] += t3 - t2
         t["project"] += t4 - t3
     return {**{k: 1000.0 * v / len(tokens) for k, v in t.items()}, "cpu": 1000.0 * cpu / len(tokens)}
 
 
-def end_to_end(work: Path, frames: int) -> None:
+def end_to_end(work: Path, frames: int, threads: int | None) -> None:
     """The CLI on one generated scene of ``frames`` real keyframes vs the floor and the official path, same frames."""
     from load_bench import OnlineDataset
     from nuscenes_meta import write_metadata
@@ -171,7 +172,10 @@ def end_to_end(work: Path, frames: int) -> None:
     tokens = [r.lidar_token for r in reader.keyframes([scene])]
     config = PrepConfig(root=str(root), version="v1.0-trainval")
     floor_ms(reader, tokens[:2], config)  # warm the OS file cache
-    cli = run_child(_prep_command(root, scene, work / "e2e_out"))
+    from cli.threads import default_threads
+
+    chosen = threads if threads is not None else default_threads()
+    cli = run_child(_prep_command(root, scene, work / "e2e_out", threads))
     parts = floor_ms(reader, tokens, config)
     floor_cpu = parts.pop("cpu")
     floor = sum(parts.values())
@@ -182,7 +186,8 @@ def end_to_end(work: Path, frames: int) -> None:
     official = 1000.0 * (time.perf_counter() - t0) / len(online)
     official_cpu = 1000.0 * (time.process_time() - c0) / len(online)
     wall, cpu = 1000.0 * cli["wall"] / frames, 1000.0 * cli["cpu"] / frames
-    print(f"end to end, {frames} real keyframes (one scene), lcps-prep nuscenes --workers 1, start-up included: "
+    print(f"end to end, {frames} real keyframes (one scene), lcps-prep nuscenes --workers 1 "
+          f"({'--threads ' + str(threads) if threads is not None else f'default threads, about {chosen}'}), start-up included: "
           f"{wall:.1f} ms/frame wall ({1000.0 / wall:.1f} frames/s), {cpu:.1f} ms/frame CPU")
     print("floor on the same frames: " + "  ".join(f"{k} {v:.1f} ms" for k, v in parts.items())
           + f"  = {floor:.1f} ms/frame wall, {floor_cpu:.1f} ms/frame CPU")
@@ -229,12 +234,13 @@ def main() -> None:
     parser.add_argument("--e2e", action="store_true", help="end to end CLI run vs floor vs official path (only that).")
     parser.add_argument("--trainval", type=Path, default=None, help="trainval-size metadata folder (written when absent; only that).")
     parser.add_argument("--trainval-scenes", type=int, default=850)
+    parser.add_argument("--threads", type=int, default=None, help="--e2e: lcps-prep --threads (default: its own choice).")
     args = parser.parse_args()
     if args.e2e or args.trainval is not None:
         work = Path(tempfile.mkdtemp(prefix="lcps_prep_bench_"))
         try:
             if args.e2e:
-                end_to_end(work, args.frames)
+                end_to_end(work, args.frames, args.threads)
             if args.trainval is not None:
                 trainval(args.trainval, args.trainval_scenes, work)
         finally:
