@@ -29,8 +29,8 @@ class FilterFallback(Exception):
 
 def _trie(words: set[bytes]) -> bytes:
     """A regex alternation of ``words`` as a prefix tree (one branch test per character level)."""
-    if words == {b""}:
-        return b""
+    if len(words) == 1:  # the rest of a word no other shares: a literal
+        return re.escape(next(iter(words)))
     groups: dict[bytes, set[bytes]] = {}
     for w in words:
         groups.setdefault(w[:1], set()).add(w[1:])
