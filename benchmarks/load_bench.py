@@ -146,8 +146,8 @@ def throughput(dataset: Dataset, workers: int, collate, repeat: int) -> float:
 _LIDAR_COLUMNS = ["x", "y", "z", "intensity", "lidarseg", "panoptic", "raw_label"]
 
 
-def physical_floor(shards: Path, indices: list[int], repeat: int) -> tuple[float, float]:
-    """Median milliseconds per sample: (floor, ShardDataset with images), measured interleaved.
+def physical_floor(shards: Path, indices: list[int], repeat: int) -> dict[str, float]:
+    """Median milliseconds per sample, wall and CPU, of the floor and of ShardDataset with images.
 
     The floor reads the frame's points row group (what the LiDAR read of the official path gives:
     points and labels) and its cameras' JPEG bytes, and decodes the six JPEGs into fresh arrays; no
@@ -164,21 +164,21 @@ def physical_floor(shards: Path, indices: list[int], repeat: int) -> tuple[float
         for blob in reader.read_table("cameras", i, columns=["image"]).column("image").to_pylist():
             cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR)
 
-    floor_ms, ours_ms = [], []
+    times: dict[str, list[float]] = {"floor": [], "ours": [], "floor_cpu": [], "ours_cpu": []}
     for i in indices:  # warm-up: open files, OS cache
         floor(i)
         dataset[i]
     for _ in range(repeat):
         for i in indices:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             floor(i)
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             dataset[i]
-            t2 = time.perf_counter()
-            floor_ms.append(1000.0 * (t1 - t0))
-            ours_ms.append(1000.0 * (t2 - t1))
+            t2, c2 = time.perf_counter(), time.process_time()
+            for key, value in (("floor", t1 - t0), ("ours", t2 - t1), ("floor_cpu", c1 - c0), ("ours_cpu", c2 - c1)):
+                times[key].append(1000.0 * value)
     reader.close()
-    return float(np.median(floor_ms)), float(np.median(ours_ms))
+    return {key: float(np.median(values)) for key, values in times.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -203,10 +203,11 @@ def main(argv: list[str] | None = None) -> int:
     n = len(tokens)
     print(f"source {args.source}: {n} samples per pass, {args.repeat} timed passes")
     frames = len(ShardDataset(shards).tokens)
-    floor_ms, ours_ms = physical_floor(shards, [i % frames for i in range(n)], max(args.repeat, 3))
-    print(f"one sample with images, one core: floor (LiDAR row group + 6 JPEG reads and decodes) {floor_ms:.2f} ms, "
-          f"ShardDataset {ours_ms:.2f} ms: {ours_ms / floor_ms:.2f}x the floor (target <= 1.3x): "
-          f"{'ok' if ours_ms <= 1.3 * floor_ms else 'MISSED'}")
+    ms = physical_floor(shards, [i % frames for i in range(n)], max(args.repeat, 3))
+    print(f"one sample with images, one core: floor (LiDAR row group + 6 JPEG reads and decodes) {ms['floor']:.2f} ms "
+          f"({ms['floor_cpu']:.2f} ms CPU), ShardDataset {ms['ours']:.2f} ms ({ms['ours_cpu']:.2f} ms CPU): "
+          f"{ms['ours'] / ms['floor']:.2f}x the floor, {ms['ours_cpu'] / ms['floor_cpu']:.2f}x in CPU (target <= 1.3x): "
+          f"{'ok' if ms['ours'] <= 1.3 * ms['floor'] else 'MISSED'}")
     online = throughput(OnlineDataset(root, version, tokens), 0, lambda b: b, args.repeat)
     print(f"online (devkit projection + 6 full-size JPEG decode/resize), 0 workers: {online:7.2f} samples/s")
     for w in args.workers:
