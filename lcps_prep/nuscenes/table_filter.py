@@ -5,7 +5,8 @@ prepping one scene needs a few hundred of them. Decoding every record to keep th
 seconds, so the bytes are searched instead: a compiled pattern ``"<field>": "<value>"`` whose
 values form a prefix tree (one pass, about 1.5 s per GB), and only the records around a match are
 decoded. The tables hold flat records (no nested objects), so a record is the ``{...}`` around a
-match. The file is read in chunks cut at a record end, so memory stays at one chunk.
+match. The file is mapped and searched in windows cut at a record end, each released once searched,
+so memory stays at about one window.
 
 Anything unexpected (a matched slice that does not decode to a record with that field and value)
 raises ``FilterFallback``; the caller then decodes the table record by record as before.
@@ -14,6 +15,7 @@ raises ``FilterFallback``; the caller then decodes the table record by record as
 from __future__ import annotations
 
 import json
+import mmap
 import re
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -58,7 +60,7 @@ def select_records(path: Path, field: str, values: Iterable[str], chunk_bytes: i
         path: a ``.json`` table holding one array of flat objects.
         field: a string-valued field, e.g. "sample_token" or "token".
         values: the wanted values (tokens are plain hex; any string without quotes or backslashes).
-        chunk_bytes: bytes read at a time (memory held is about one chunk).
+        chunk_bytes: bytes searched at a time (memory held is about one window).
 
     Yields:
         dict per matching record, fully decoded.
@@ -72,20 +74,22 @@ def select_records(path: Path, field: str, values: Iterable[str], chunk_bytes: i
     if any(b'"' in v or b"\\" in v for v in wanted):
         raise FilterFallback(f"{path}: values with quotes or backslashes")
     pattern, exact = _pattern(field, wanted)
-    with open(path, "rb") as fh:
-        carry = b""
-        while True:
-            chunk = fh.read(chunk_bytes)
-            data = carry + chunk
-            if not chunk:
-                end = len(data)
-            else:
-                end = data.rfind(b"}") + 1  # records are flat: the last '}' closes a record
-            for m in pattern.finditer(data, 0, end):
+    size = path.stat().st_size
+    if size == 0:
+        return
+    with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        # Searched in place (no copy into Python bytes); each window is dropped from this process's
+        # resident pages once searched, so memory stays at about one window.
+        pos = 0
+        while pos < size:
+            end = size if pos + chunk_bytes >= size else data.rfind(b"}", pos, pos + chunk_bytes) + 1
+            if end <= pos:  # no record end in the window: widen it
+                end = data.find(b"}", pos + chunk_bytes) + 1 or size
+            for m in pattern.finditer(data, pos, end):
                 value = m.group(1)
                 if not exact and value not in wanted:
                     continue
-                start = data.rfind(b"{", 0, m.start())
+                start = data.rfind(b"{", pos, m.start())
                 stop = data.find(b"}", m.end(), end)
                 if start < 0 or stop < 0:
                     raise FilterFallback(f"{path}: a match at byte {m.start()} is not inside a record")
@@ -96,9 +100,16 @@ def select_records(path: Path, field: str, values: Iterable[str], chunk_bytes: i
                 if not isinstance(record, dict) or record.get(field) != value.decode():
                     raise FilterFallback(f"{path}: the record around byte {m.start()} does not hold the match")
                 yield record
-            if not chunk:
-                return
-            carry = data[end:]
+            _drop(data, pos, end)
+            pos = end
+
+
+def _drop(data: mmap.mmap, start: int, end: int) -> None:
+    """Release the searched pages of a read-only file mapping (they stay in the OS file cache)."""
+    page = mmap.PAGESIZE
+    first, last = (start // page) * page, (end // page) * page
+    if last > first and hasattr(mmap, "MADV_DONTNEED"):
+        data.madvise(mmap.MADV_DONTNEED, first, last - first)
 
 
 __all__ = ["TRIE_LIMIT", "FilterFallback", "select_records"]
