@@ -159,6 +159,19 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
         opt.step()
         return int(out.voxel_logits.shape[0])
 
+    # The centre head (the official BEV U-Net) is dense 2-D work over R x P: its forward is timed
+    # inside every timed step with hooks, and its forward + backward once on its own below.
+    head_seconds: list[float] = []
+    head_start: list[float] = []
+    def head_enter(module, inputs) -> None:
+        sync()
+        head_start.append(time.perf_counter())
+
+    def head_exit(module, inputs, output) -> None:
+        sync()
+        head_seconds.append(time.perf_counter() - head_start[-1])
+
+    hooks = [net.center_head.register_forward_pre_hook(head_enter), net.center_head.register_forward_hook(head_exit)]
     count = levels and not cuda and backend != "spconv"
     load = [round(os.getloadavg()[0], 1)]
     rates = gemm_rates(module_widths(net), dev) if count else {}
@@ -168,12 +181,17 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
     sync()
     if cuda:
         torch.cuda.reset_peak_memory_stats()
+    head_seconds.clear()
     start, cpu_start = time.perf_counter(), time.process_time()
     for _ in range(steps):
         voxels = step()
     sync()
     seconds = (time.perf_counter() - start) / steps
     cpu_seconds = (time.process_time() - cpu_start) / steps
+    for hook in hooks:
+        hook.remove()
+    head_fwd = sum(head_seconds) / max(len(head_seconds), 1)
+    head_alone = _time_center_head(net, batch_size, cfg, dev, sync)
     peak = torch.cuda.max_memory_allocated() if cuda else max_rss_bytes() - rss0
     result = {
         "preset": preset, "batch": batch_size, "frame": frame, "points": batch.points.num_points, "voxels": voxels,
@@ -182,6 +200,8 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
         "peak_MiB": round(peak / 2**20, 1), "peak_kind": "cuda max_memory_allocated" if cuda else "max RSS growth",
         "device": torch.cuda.get_device_name(dev) if cuda else "cpu", "threads": torch.get_num_threads(),
         "backend": backend,
+        "center_head_fwd_s": round(head_fwd, 3), "center_head_fwd_bwd_alone_s": round(head_alone, 3),
+        "center_head_share": round(head_alone / seconds, 3) if seconds > 0 else None,
     }
     load.append(round(os.getloadavg()[0], 1))
     if count:
@@ -208,6 +228,18 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
         sync()
         result["infer_s_per_frame"] = round((time.perf_counter() - start) / reps, 4)
     return result
+
+
+def _time_center_head(net: torch.nn.Module, batch_size: int, cfg, dev: torch.device, sync) -> float:
+    """Seconds of one forward + backward of the centre head alone on a (B, C, R, P) map of the step's size."""
+    r, p, _ = cfg.grid.shape
+    x = torch.randn(batch_size, net.backbone.out_channels, r, p, device=dev, requires_grad=True)
+    sync()
+    start = time.perf_counter()
+    net.center_head(x).sum().backward()
+    sync()
+    net.zero_grad(set_to_none=True)
+    return time.perf_counter() - start
 
 
 def print_levels(res: dict, show_pairs: bool) -> None:
@@ -310,7 +342,10 @@ def main() -> None:
                     print(f"{res['preset']} batch {res['batch']} {res['frame']} frame: {res['points']} points, "
                           f"{res['voxels']} voxels, {res['params_M']} M params: {res['s_per_step']:.3f} s/step "
                           f"({res['cpu_s_per_step']:.3f} s CPU), "
-                          f"peak {res['peak_MiB']} MiB ({res['peak_kind']}){infer}  "
+                          f"peak {res['peak_MiB']} MiB ({res['peak_kind']}){infer}; centre head (BEV U-Net) "
+                          f"forward {res['center_head_fwd_s']:.3f} s in the step, forward + backward alone "
+                          f"{res['center_head_fwd_bwd_alone_s']:.3f} s = {100 * res['center_head_share']:.0f} % "
+                          f"of the step  "
                           f"[{res['device']}, {res['threads']} threads, backend {res['backend']}, load average "
                           f"{' -> '.join(map(str, res['load_avg']))}]", flush=True)
                     if "calls" in res:

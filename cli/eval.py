@@ -16,6 +16,7 @@ from typing import Optional
 import typer
 
 from cli.errors import user_errors
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Evaluate panoptic predictions (PQ, SQ, RQ, mIoU).")
 
@@ -47,6 +48,7 @@ def shards(
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     batch_size: int = typer.Option(2, "--batch-size", min=1, help="frames per forward pass."),
     workers: int = typer.Option(0, min=0, help="DataLoader workers."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="evaluate the first N frames only."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
@@ -59,6 +61,7 @@ def shards(
     from lcps_model.train.distributed import resolve_device
 
     with user_errors("lcps-eval"):
+        apply_threads(resolve_threads(threads, workers))
         dev = resolve_device(device)
         net, state = load_model(checkpoint, dev)
         dataset = ShardDataset(folder, load_images=net.cfg.uses_images)
@@ -84,6 +87,7 @@ def nuscenes(
     min_points: int = typer.Option(15, "--min-points", min=0, help="segments below this size are not FP / FN."),
     allow_partial_split: bool = typer.Option(False, "--allow-partial-split",
                                              help="score an eval set whose scenes are not all in this version (recorded)."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Evaluate a nuScenes submission folder (panoptic PQ, and lidarseg mIoU when its files are there).
@@ -103,6 +107,7 @@ def nuscenes(
     from schemas.classes import nuscenes_class_info
 
     with user_errors("lcps-eval"):
+        apply_threads(resolve_threads(threads), torch=False)
         check_eval_set_name(eval_set)
         reader = NuScenesReader(root, version)
         if not reader.has_panoptic:
@@ -144,6 +149,7 @@ def semantickitti(
     predictions: Path = typer.Option(..., help="prediction root: sequences/XX/predictions/NNNNNN.label (uint32)."),
     out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here."),
     min_points: int = typer.Option(50, "--min-points", min=0, help="segments below this size are not FP / FN."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Evaluate SemanticKITTI prediction files against the dataset labels (learning map, 19 classes + ignore)."""
@@ -156,6 +162,7 @@ def semantickitti(
     from schemas.classes import semantickitti_class_info
 
     with user_errors("lcps-eval"):
+        apply_threads(resolve_threads(threads), torch=False)
         reader = SemanticKittiReader(root)
         names = [sequence_name(s) for v in sequences for s in v.split(",") if s.strip()]
         refs = reader.keyframes(reader.select_scenes(scenes=names))

@@ -16,6 +16,7 @@ from typing import Optional
 import typer
 
 from cli.errors import user_errors
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads
 
 app = typer.Typer(add_completion=False, help="Predict shards with a checkpoint; write nuScenes / SemanticKITTI files.")
 
@@ -30,6 +31,7 @@ def predict(
     batch_size: int = typer.Option(1, "--batch-size", min=1, help="frames per forward pass (files do not depend on it)."),
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     workers: int = typer.Option(0, min=0, help="DataLoader workers."),
+    threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     render: int = typer.Option(0, "--render", min=0, help="also write BEV and camera PNGs of the first N frames into OUT/render."),
     rrd: int = typer.Option(0, "--rrd", min=0, help="also write a Rerun recording of the first N frames to OUT/predictions.rrd "
                             "(predicted vs true panoptic labels, cameras, images; needs the viewer extra)."),
@@ -42,6 +44,7 @@ def predict(
     from lcps_model.train.distributed import resolve_device
 
     with user_errors("lcps-predict"):
+        apply_threads(resolve_threads(threads, workers))
         _check_scenes_in_eval_set(shards, eval_set)
         summary = export_predictions(checkpoint, shards, out, fmt=fmt, eval_set=eval_set, batch_size=batch_size,
                                      device=resolve_device(device), render=render, workers=workers,

@@ -13,6 +13,7 @@ import fcntl
 import json
 import multiprocessing as mp
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,12 +105,21 @@ def open_reader(config: PrepConfig) -> FrameReader:
     raise PrepError(f"unknown dataset {config.dataset!r}; lcps-prep supports 'nuscenes' and 'semantickitti'.")
 
 
-def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out: Path, on_frame: Callable[[], None] | None = None) -> dict:
-    """Load, align and encode every frame of a shard, then write it (raises PrepError under on_error='fail')."""
+def shard_frames(
+    reader: FrameReader, plan: ShardPlan, config: PrepConfig, on_frame: Callable[[], None] | None = None,
+    map_fn: Callable = map,
+) -> tuple[list, list[int], list[dict]]:
+    """Load, align and encode every frame of a shard (raises PrepError under on_error='fail').
+
+    ``map_fn`` spreads a frame's cameras over threads (frame_rows.encode_images); the bytes do not depend on it.
+
+    Returns:
+        (frame tables, their positions in the run's keyframe list, skipped frames) for write_shard.
+    """
     done, indices, skipped = [], [], []
     for k, ref in enumerate(plan.frames):
         try:
-            done.append(frame_tables(reader.load_frame(ref.lidar_token), config))
+            done.append(frame_tables(reader.load_frame(ref.lidar_token), config, map_fn))
             indices.append(plan.first_index + k)
         except PrepError as exc:
             if config.on_error == "fail":
@@ -117,7 +127,42 @@ def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out:
             skipped.append({"lidar_token": ref.lidar_token, "scene_name": ref.scene_name, "reason": str(exc)})
         if on_frame is not None:
             on_frame()
-    return write_shard(out, plan.name, done, indices, skipped)
+    return done, indices, skipped
+
+
+def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out: Path, on_frame: Callable[[], None] | None = None) -> dict:
+    """Load, align and encode every frame of a shard, then write it (raises PrepError under on_error='fail')."""
+    return write_shard(out, plan.name, *shard_frames(reader, plan, config, on_frame))
+
+
+def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: PrepConfig, out: Path,
+                    records: dict[str, dict], on_frame: Callable[[], None], threads: int) -> None:
+    """Shards one after another, each shard's write overlapped with the next shard's frames.
+
+    One writer thread, at most one write in flight (so at most two shards' tables are held). Parquet
+    encoding, hashing and fsync release the GIL, so the write runs beside the frame work instead of
+    stalling it; write_shard is the same function either way, so the files are the same bytes. With
+    ``threads`` > 1 a frame's six cameras are decoded, resized and encoded on that many threads
+    (OpenCV's own pool is held at one thread meanwhile, so the CPUs are not oversubscribed).
+    """
+    cameras = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="lcps-prep-camera") if threads > 1 else None
+    cv_threads = cv2.getNumThreads()
+    if cameras is not None:
+        cv2.setNumThreads(1)
+    try:
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lcps-prep-write") as writer:
+            pending: tuple[str, Future] | None = None
+            for plan in todo:
+                frames = shard_frames(reader, plan, config, on_frame, map if cameras is None else cameras.map)
+                if pending is not None:
+                    records[pending[0]] = pending[1].result()
+                pending = (plan.name, writer.submit(write_shard, out, plan.name, *frames))
+            if pending is not None:
+                records[pending[0]] = pending[1].result()
+    finally:
+        if cameras is not None:
+            cameras.shutdown()
+            cv2.setNumThreads(cv_threads)
 
 
 _WORKER: dict[str, Any] = {}
@@ -172,6 +217,7 @@ def run_prep(
     reader: FrameReader | None = None,
     command: Sequence[str] = (),
     progress: bool = True,
+    threads: int = 1,
 ) -> PrepResult:
     """Write (or resume writing) the shard folder ``out`` for ``config``.
 
@@ -183,6 +229,8 @@ def run_prep(
             inherited by forked workers (or pickled where fork is unavailable).
         command: the command line, recorded in the manifest.
         progress: show a tqdm bar on stderr.
+        threads: with workers=1, threads over which a frame's cameras are spread (the output does not
+            depend on it); worker processes use one each.
 
     Raises:
         PrepError: bad options, a different config in ``out``, or (on_error='fail') a bad frame.
@@ -201,7 +249,7 @@ def run_prep(
     if not (out / PROGRESS_DIR / CONFIG_RECORD).is_file() and out.exists() and any(out.iterdir()):
         _prepare_output(out, config, plans)  # refuses a foreign non-empty folder before the lock touches it
     with output_lock(out):
-        return _run_locked(config, out, reader, scenes, partial, plans, workers, command, progress, t0)
+        return _run_locked(config, out, reader, scenes, partial, plans, workers, command, progress, t0, threads)
 
 
 def _select_scenes(reader: FrameReader, config: PrepConfig) -> tuple[list[str], dict | None]:
@@ -249,7 +297,7 @@ def output_lock(out: Path) -> Iterator[None]:
 
 def _run_locked(config: PrepConfig, out: Path, reader: FrameReader, scenes: list[str], partial: dict | None,
                 plans: Sequence[ShardPlan], workers: int, command: Sequence[str], progress: bool,
-                t0: float) -> PrepResult:
+                t0: float, threads: int = 1) -> PrepResult:
     _prepare_output(out, config, plans)
 
     records: dict[str, dict] = {}
@@ -265,14 +313,13 @@ def _run_locked(config: PrepConfig, out: Path, reader: FrameReader, scenes: list
     bar = tqdm(total=sum(len(p.frames) for p in plans), initial=sum(len(p.frames) for p in plans) - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep", disable=not progress)
     try:
         if workers == 1 or len(todo) <= 1:
-            for plan in todo:
-                records[plan.name] = process_shard(reader, plan, config, out, on_frame=lambda: bar.update(1))
+            _run_in_process(reader, todo, config, out, records, on_frame=lambda: bar.update(1), threads=max(1, threads))
         else:
             methods = mp.get_all_start_methods()
             ctx = mp.get_context("fork" if "fork" in methods else "spawn")
             # One process per core: OpenCV's own threads would oversubscribe. Set in the parent and
             # inherited, because cv2.setNumThreads in a forked child can hang on the parent's pool.
-            threads = cv2.getNumThreads()
+            cv_threads = cv2.getNumThreads()
             cv2.setNumThreads(1)
             try:
                 with ctx.Pool(processes=min(workers, len(todo)), initializer=_init_worker, initargs=(reader,)) as pool:
@@ -280,7 +327,7 @@ def _run_locked(config: PrepConfig, out: Path, reader: FrameReader, scenes: list
                         records[rec["shard"]] = rec
                         bar.update(n)
             finally:
-                cv2.setNumThreads(threads)
+                cv2.setNumThreads(cv_threads)
     finally:
         bar.close()
 
@@ -291,4 +338,4 @@ def _run_locked(config: PrepConfig, out: Path, reader: FrameReader, scenes: list
     return PrepResult(out=out, manifest=manifest, seconds=time.perf_counter() - t0, shards_written=len(todo), shards_reused=reused)
 
 
-__all__ = ["FrameReader", "ShardPlan", "PrepResult", "plan_shards", "open_reader", "process_shard", "run_prep"]
+__all__ = ["FrameReader", "ShardPlan", "PrepResult", "plan_shards", "open_reader", "shard_frames", "process_shard", "run_prep"]
