@@ -16,8 +16,7 @@ from tqdm import tqdm
 
 from lcps_model.data.collate import Batch, collate_frames, network_input
 from lcps_model.metrics import PanopticEvaluator, PanopticResult
-from lcps_model.postprocess import fog_foreground, panoptic_from_predictions
-from lcps_model.postprocess_official import official_frame_from_output
+from lcps_model.postprocess import frame_panoptic
 
 
 @dataclass(frozen=True)
@@ -62,17 +61,8 @@ def predict_batch(net: nn.Module, batch: Batch, thing_classes: tuple[int, ...], 
     offsets = batch.offsets.tolist()
     for b in range(batch.batch_size):
         rows = slice(offsets[b], offsets[b + 1])
-        if net.cfg.compat == "official":  # the official post-processing (lcps_model.postprocess_official)
-            psem, pinst = official_frame_from_output(out, b, rows, thing_classes, post.threshold, post.kernel,
-                                                     post.top_k)
-            results.append((psem.cpu(), pinst.cpu()))
-            continue
-        fg = None if out.fog is None else fog_foreground(out.fog[b], post.fog_threshold)
-        psem, pinst = panoptic_from_predictions(
-            sem[rows], out.point_grid_index[rows, :2], out.center[b, 0], out.offset[b], thing_classes,
-            fg_mask_bev=fg, threshold=post.threshold, kernel=post.kernel, top_k=post.top_k,
-            void_class=ignore_index,
-        )
+        psem, pinst = frame_panoptic(out, b, rows, sem, thing_classes, ignore_index, post,
+                                     official=net.cfg.compat == "official")
         results.append((psem.cpu(), pinst.cpu()))
     return results
 

@@ -12,6 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from lcps_model.postprocess_official import official_frame_from_output
 from lcps_model.targets import wrap_phi
 
 _GROUP_CHUNK = 65536
@@ -189,3 +190,28 @@ def panoptic_from_predictions(
     void = torch.full_like(sem_point, void_class)
     panoptic_sem = torch.where(has, inst_class[inst], torch.where(is_thing, void, sem_point))
     return panoptic_sem, instance
+
+
+def frame_panoptic(out, b: int, rows: slice, sem_point: Tensor, thing_classes: Sequence[int], void_class: int,
+                   post, official: bool = False) -> tuple[Tensor, Tensor]:
+    """Panoptic labels of frame ``b`` of a batch's network output, by the model's post-processing.
+
+    Args:
+        out: the batch's ``lcps_model.network.NetOutput``.
+        b: the frame; rows: its point rows in the batch.
+        sem_point: (N,) int64 semantic class of every point of the batch (best non-ignore class).
+        thing_classes: thing class ids; void_class: the class of thing points without an instance.
+        post: the post-processing settings (``threshold``, ``kernel``, ``top_k``, ``fog_threshold``).
+        official: the official post-processing (``lcps_model.postprocess_official``; the
+            official-compatible presets) instead of :func:`panoptic_from_predictions`.
+
+    Returns:
+        (panoptic class (N_b,) int64, instance (N_b,) int64), on the output's device.
+    """
+    if official:
+        return official_frame_from_output(out, b, rows, thing_classes, post.threshold, post.kernel, post.top_k)
+    fg = None if out.fog is None else fog_foreground(out.fog[b], post.fog_threshold)
+    return panoptic_from_predictions(
+        sem_point[rows], out.point_grid_index[rows, :2], out.center[b, 0], out.offset[b], thing_classes,
+        fg_mask_bev=fg, threshold=post.threshold, kernel=post.kernel, top_k=post.top_k, void_class=void_class,
+    )

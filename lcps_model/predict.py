@@ -23,8 +23,7 @@ from lcps_model.data import ShardDataset, collate_frames
 from lcps_model.data.collate import Batch
 from lcps_model.data.collate import network_input as collate_network_input
 from lcps_model.evaluate import PostprocessConfig
-from lcps_model.postprocess import fog_foreground, panoptic_from_predictions
-from lcps_model.postprocess_official import official_frame_from_output
+from lcps_model.postprocess import frame_panoptic
 
 
 @dataclass(frozen=True)
@@ -133,17 +132,8 @@ def predict_batch(model: LoadedModel, batch: Batch) -> list[tuple[Tensor, Tensor
     results = []
     for b in range(batch.batch_size):
         rows = slice(offsets[b], offsets[b + 1])
-        if model.net.cfg.compat == "official":  # the official post-processing (lcps_model.postprocess_official)
-            psem, pinst = official_frame_from_output(out, b, rows, model.things, post.threshold, post.kernel,
-                                                     post.top_k)
-            results.append((sem[rows].cpu(), psem.cpu(), pinst.cpu()))
-            continue
-        fg = None if out.fog is None else fog_foreground(out.fog[b], post.fog_threshold)
-        psem, pinst = panoptic_from_predictions(
-            sem[rows], out.point_grid_index[rows, :2], out.center[b, 0], out.offset[b], model.things,
-            fg_mask_bev=fg, threshold=post.threshold, kernel=post.kernel, top_k=post.top_k,
-            void_class=model.ignore_index,
-        )
+        psem, pinst = frame_panoptic(out, b, rows, sem, model.things, model.ignore_index, post,
+                                     official=model.net.cfg.compat == "official")
         results.append((sem[rows].cpu(), psem.cpu(), pinst.cpu()))
     return results
 

@@ -9,7 +9,7 @@ Public API::
     SimpleConcat(point_dim=256, pixel_dim=128, out_dim=256)(point_feats (N, 256),
                  pair_point (P,) int64, pair_pixel_feats (P, 128)) -> (N, 256)
     camera_slots(CameraPointBatch) -> CameraSlots (present images, kept pairs, dropped count)
-    voxelize_pairs(pair_feats (P, C), pair_voxel (P,), voxel_indices (V, 4)) -> (theta_im (U, C), (U, 4))
+    voxelize_pairs(pair_feats (P, C), pair_voxel (P,)) -> (theta_im (U, C), voxel rows (U,))
     LCPSFusion(ModelConfig): pair_features(batch) -> PairFeatures; propagate(...) (PVP);
                              concatenate(...) (SC). Assembled by lcps_model.network.LCPSNet.
 

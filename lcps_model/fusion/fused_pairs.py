@@ -87,7 +87,7 @@ def slot_images(batch: CameraPointBatch, slots: CameraSlots) -> Tensor:
     return batch.images[slots.slot_frame, slots.slot_camera]
 
 
-def voxelize_pairs(pair_features: Tensor, pair_voxel: Tensor, voxel_indices: Tensor) -> tuple[Tensor, Tensor]:
+def voxelize_pairs(pair_features: Tensor, pair_voxel: Tensor) -> tuple[Tensor, Tensor]:
     """Scatter-max fused pair features into the cylinder voxels of their points (PVP's theta_im).
 
     Several pairs of one point (several cameras) are several points at one position: they all
@@ -95,13 +95,12 @@ def voxelize_pairs(pair_features: Tensor, pair_voxel: Tensor, voxel_indices: Ten
 
     Args:
         pair_features: (P, C) float fused pair features.
-        pair_voxel: (P,) int64 voxel row (of ``voxel_indices``) of each pair's point.
-        voxel_indices: (V, 4) int32 [b, r, p, z] of the batch's occupied voxels.
+        pair_voxel: (P,) int64 voxel row (of the batch's occupied voxels) of each pair's point.
 
     Returns:
-        (theta_im (U, C) float, im_indices (U, 4) int32): one row per voxel holding at least one
-        pair, in increasing voxel-row order; (0, C) and (0, 4) for no pairs.
+        (theta_im (U, C) float, rows (U,) int64): one row per voxel holding at least one pair, in
+        increasing voxel-row order (``rows`` are those voxel rows); (0, C) and (0,) for no pairs.
     """
     rows, inverse = torch.unique(pair_voxel, sorted=True, return_inverse=True)
     theta_im = scatter_max(pair_features, inverse, int(rows.shape[0]))  # no empty segment by construction
-    return theta_im, voxel_indices[rows]
+    return theta_im, rows

@@ -142,9 +142,9 @@ class LCPSFusion(nn.Module):
         if point.numel() == 0:
             return voxel_features  # what PVP returns for voxels without fused neighbours
         fused = self.pair_proj(torch.cat((point_features[point], pairs.image_features()), dim=1))  # (P', Cv)
-        theta_im, im_indices = voxelize_pairs(fused, voxels.point_voxel[point], voxels.voxel_indices)
+        theta_im, im_rows = voxelize_pairs(fused, voxels.point_voxel[point])
+        im_indices = voxels.voxel_indices[im_rows]
         if self.official:
-            im_rows = torch.unique(voxels.point_voxel[point], sorted=True)  # voxelize_pairs' row order
             return official_pvp(self.pvp, voxel_features, theta_im, im_rows, im_indices, self.grid_shape)
         return self.pvp(voxel_features, voxels.voxel_indices, theta_im, im_indices, self.grid_shape)
 

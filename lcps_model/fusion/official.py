@@ -137,8 +137,8 @@ def official_pvp(pvp: PVP, theta_p: Tensor, theta_im: Tensor, im_rows: Tensor, i
     out = []
     for start in range(0, theta_im.shape[0], _QUERY_CHUNK):
         x = theta_im[start:start + _QUERY_CHUNK]
-        y = keys_all[torch.where(table[start:start + _QUERY_CHUNK] >= 0, table[start:start + _QUERY_CHUNK],
-                                 theta_im.shape[0])]  # (Q, 27, C)
+        rows = table[start:start + _QUERY_CHUNK]
+        y = keys_all[torch.where(rows >= 0, rows, theta_im.shape[0])]  # (Q, 27, C)
         q = pvp.q_proj(x).view(-1, 1, heads, d)
         k = pvp.k_proj(y).view(y.shape[0], 27, heads, d)  # no key bias: it cancels in the softmax
         v = pvp.v_proj(y).view(y.shape[0], 27, heads, d)
@@ -146,6 +146,5 @@ def official_pvp(pvp: PVP, theta_p: Tensor, theta_im: Tensor, im_rows: Tensor, i
         att = (w[..., None] * v).sum(1).reshape(x.shape[0], -1)  # (Q, C)
         out.append(pvp.out_proj(att))
     attn = torch.cat(out) if out else theta_im
-    fused = theta_p.clone()
-    fused = fused.index_add(0, im_rows, theta_im)
-    return fused.index_add(0, im_rows, attn)
+    # Out-of-place adds, in the official order: theta_p + theta_im, then + Attn.
+    return theta_p.index_add(0, im_rows, theta_im).index_add(0, im_rows, attn)

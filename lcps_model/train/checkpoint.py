@@ -55,8 +55,8 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         raise ValueError(f"{path}: an LCPS checkpoint of format 1, with the old BEV heads (center_head / offset_head "
                          f"/ fog_head as small conv stacks on one shared z-max, FOG with 1 logit); this toolkit's "
                          f"network has the official instance side (format {CHECKPOINT_FORMAT}: center_decoder + BEV "
-                         f"U-Net, offset_decoder, fog_decoder, 2-class FOG). Retrain, or warm-start the LiDAR path "
-                         f"with `lcps-train --init-from` after re-saving its weights.")
+                         f"U-Net, offset_decoder, fog_decoder, 2-class FOG). Retrain with this version: format-1 files are "
+                         f"not read, not even by --init-from.")
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or "model" not in state:
         raise ValueError(f"{path}: not an LCPS checkpoint of format {CHECKPOINT_FORMAT} (written by `lcps-train`).")
     return state
