@@ -67,3 +67,15 @@ def test_init_from_warm_starts_and_is_refused_on_resume(tmp_path):
     missing = runner.invoke(app, [str(shards), "--out", str(tmp_path / "x"), "--preset", "tiny-full",
                                   "--init-from", str(tmp_path / "nope.pt"), *common])
     assert missing.exit_code == 1 and "nope.pt" in missing.output
+
+
+def test_loss_preset_option_reaches_the_run_config(tmp_path):
+    shards = write_tiny_shards(tmp_path / "s", num_frames=1, points_per_frame=80)
+    run = tmp_path / "run"
+    result = runner.invoke(app, [str(shards), "--out", str(run), "--preset", "tiny", "--max-steps", "1",
+                                 "--batch-size", "1", "--loss", "masked", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    loss = json.loads((run / "config.json").read_text())["train"]["loss"]
+    assert (loss["offset_mask"], loss["fog_mask"], loss["fog_weight"]) == ("thing_cells", "all", 1.0)
+    bad = runner.invoke(app, [str(shards), "--out", str(tmp_path / "r2"), "--loss", "official"])
+    assert bad.exit_code == 1 and "unknown loss preset 'official'" in bad.output and "Traceback" not in bad.output
