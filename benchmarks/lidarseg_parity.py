@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     from cli.predict import app as predict_app
     from lcps_model.config import model_preset
     from lcps_model.network import LCPSNet
-    from lcps_model.train import train_preset
+    from lcps_model.train import run_preset
     from lcps_model.train.checkpoint import save_checkpoint
     from lcps_prep.config import PrepConfig
     from lcps_prep.prep import run_prep
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
 
     ckpt = save_checkpoint(work / "untrained.pt", {"model": net.state_dict(),
                                                    "model_config": dataclasses.asdict(model_cfg),
-                                                   "train_config": train_preset("tiny").to_dict(),
+                                                   "train_config": run_preset("tiny").to_dict(),
                                                    "classes": read_manifest(shards).classes})
     runner = CliRunner()
     result = runner.invoke(predict_app, [str(ckpt), str(shards), "--out", str(pred), "--device", "cpu",

@@ -8,6 +8,8 @@ Examples::
     lcps-train shards/train --image-weights resnet18-f37072fd.pth   # ImageNet-initialised image branch
     lcps-train shards/train --val shards/val --out runs/a --preset tiny --max-steps 200 --set augment.flip_x_prob=0
     lcps-train shards/train --out runs/a --resume               # continue exactly where last.pt left off
+    lcps-train shards/train --out runs/b --config runs/a/config.json   # the same run again, bit-identical
+    lcps-train shards/train --preset tiny-full --set model.grid.shape=[120,90,16] --set model.pvp_heads=4
     torchrun --nproc_per_node 4 -m cli.train shards/train --val shards/val --out runs/ddp --set sync_bn=true
     lcps-train shards/train --val shards/val --out runs/a --tensorboard   # + runs/a/tensorboard (tensorboard --logdir)
 """
@@ -30,11 +32,6 @@ app = typer.Typer(add_completion=False, help="Train LCPS (LiDAR-camera panoptic 
 _DATASET_PRESET = {"nuscenes": "nuscenes", "semantickitti": "semantickitti"}
 
 
-def _fail(exc: BaseException) -> None:
-    typer.echo(f"lcps-train: error: {exc}", err=True)
-    raise typer.Exit(code=1)
-
-
 def new_run_dir(base: Path) -> Path:
     """``base/<YYYYmmdd-HHMMSS>`` (with ``-2``, ``-3``... when taken); not created."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -50,8 +47,12 @@ def train(
     shards: Path = typer.Argument(..., help="labelled training shard folder (written by lcps-prep)."),
     val: Optional[Path] = typer.Option(None, "--val", help="labelled shard folder for periodic validation."),
     out: Optional[Path] = typer.Option(None, "--out", help="run folder; default runs/<timestamp> (required with --resume)."),
-    preset: Optional[str] = typer.Option(None, help="tiny | nuscenes | semantickitti, optionally -baseline | -sc | -pvp | "
-                                         "-sara-pvp | -full; default from the manifest's dataset (full model)."),
+    preset: Optional[str] = typer.Option(None, help="run preset: tiny | nuscenes | semantickitti, optionally -baseline | "
+                                         "-sc | -pvp | -sara-pvp | -full, or nuscenes-official | semantickitti-official; "
+                                         "default from the manifest's dataset (full model)."),
+    config: Optional[Path] = typer.Option(None, "--config", help="start from a saved run config instead of a preset: "
+                                          "a run folder's config.json (its train block) or a TrainConfig JSON; the "
+                                          "other options still apply on top."),
     fusion: Optional[str] = typer.Option(None, "--fusion", help="override the preset's fusion: none | sc | pvp."),
     sara: Optional[bool] = typer.Option(None, "--sara/--no-sara", help="override the preset's SARA switch."),
     fog: Optional[bool] = typer.Option(None, "--fog/--no-fog", help="override the preset's FOG head switch."),
@@ -79,49 +80,29 @@ def train(
                                      "metrics.jsonl record into OUT/tensorboard (needs the tensorboard extra)."),
 ) -> None:
     """Train; writes config.json, metrics.jsonl, last.pt and best.pt (by validation PQ) into the run folder."""
-    from lcps_model.config import model_preset
-    from lcps_model.losses import loss_preset
-    from lcps_model.train import TrainConfig, apply_overrides, train as run_training, train_preset
-    from lcps_model.train.run_folder import read_run_config
-    from schemas.manifest import read_manifest
+    from lcps_model.train import train as run_training
 
-    if epochs is not None and max_steps is not None:
-        _fail(ValueError("pass either --epochs or --max-steps, not both."))
     with user_errors("lcps-train"):
+        flags = {"--preset": preset, "--config": config, "--epochs": epochs, "--max-steps": max_steps,
+                 "--batch-size": batch_size, "--lr": lr, "--seed": seed, "--set": set_, "--fusion": fusion,
+                 "--sara/--no-sara": sara, "--fog/--no-fog": fog, "--image-weights": image_weights,
+                 "--init-from": init_from, "--loss": loss}
+        given = [name for name, value in flags.items() if value is not None and value != []]
         if resume:
             if out is None:
                 raise ValueError("--resume needs --out RUN_DIR (the run folder to continue).")
-            changed = [name for name, v in (("--preset", preset), ("--epochs", epochs), ("--max-steps", max_steps),
-                                            ("--batch-size", batch_size), ("--lr", lr), ("--seed", seed),
-                                            ("--set", set_), ("--fusion", fusion), ("--sara/--no-sara", sara),
-                                            ("--fog/--no-fog", fog), ("--image-weights", image_weights),
-                                            ("--init-from", init_from), ("--loss", loss))
-                       if v is not None and v != []]
-            if changed:
-                raise ValueError(f"{changed} cannot be combined with --resume: the run continues with its own "
+            if given:
+                raise ValueError(f"{given} cannot be combined with --resume: the run continues with its own "
                                  f"{out / 'config.json'}.")
-            cfg = TrainConfig.from_dict(read_run_config(out)["train"])
+            cfg = resumed_config(out)
         else:
             if out is None:
                 if int(os.environ.get("WORLD_SIZE", "1")) > 1:
                     raise ValueError("under torchrun pass --out RUN_DIR so that every rank uses the same run folder.")
                 out = new_run_dir(Path("runs"))
-            name = preset or _DATASET_PRESET.get(read_manifest(shards).dataset)
-            if name is None:
-                raise ValueError(f"{shards}: unknown dataset in the manifest; pass --preset.")
-            # Training schedule per dataset family; the model preset may name an ablation row.
-            cfg = dataclasses.replace(train_preset(name.split("-", 1)[0]), model=name)
-            model_preset(name)  # an unknown name fails here, before any data is read
-            flags = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr": lr, "seed": seed,
-                     "fusion": fusion, "sara": sara, "use_fog": fog,
-                     "image_weights": None if image_weights is None else str(image_weights),
-                     "init_from": None if init_from is None else str(init_from)}
-            cfg = dataclasses.replace(cfg, **{k: v for k, v in flags.items() if v is not None})
-            if loss is not None:
-                cfg = dataclasses.replace(cfg, loss=loss_preset(loss))
-            if max_steps is None and epochs is not None:
-                cfg = dataclasses.replace(cfg, max_steps=None)
-            cfg = apply_overrides(cfg, list(set_ or []))
+            cfg = build_config(shards, preset=preset, config=config, epochs=epochs, max_steps=max_steps,
+                               batch_size=batch_size, lr=lr, seed=seed, fusion=fusion, sara=sara, fog=fog,
+                               image_weights=image_weights, init_from=init_from, loss=loss, overrides=list(set_ or []))
         if workers is not None:
             cfg = dataclasses.replace(cfg, workers=workers)
         apply_threads(resolve_threads(threads, cfg.workers))
@@ -132,6 +113,73 @@ def train(
         best = "-" if result.best_pq is None else f"{100 * result.best_pq:.2f}"
         typer.echo(f"steps {result.step}, epochs {result.epoch}, best val PQ {best}", err=True)
         typer.echo(str(result.run_dir))
+
+
+def resumed_config(run_dir: Path):
+    """The TrainConfig saved in ``run_dir/config.json``."""
+    from lcps_model.train import TrainConfig
+    from lcps_model.train.run_folder import read_run_config
+
+    return TrainConfig.from_dict(read_run_config(run_dir)["train"])
+
+
+def build_config(shards: Path, *, preset: Optional[str] = None, config: Optional[Path] = None,
+                 epochs: Optional[int] = None, max_steps: Optional[int] = None, batch_size: Optional[int] = None,
+                 lr: Optional[float] = None, seed: Optional[int] = None, fusion: Optional[str] = None,
+                 sara: Optional[bool] = None, fog: Optional[bool] = None, image_weights: Optional[Path] = None,
+                 init_from: Optional[Path] = None, loss: Optional[str] = None, overrides: tuple | list = ()):
+    """The run config of a fresh ``lcps-train``: a saved config (``config``) or a run preset (``preset``,
+    default from the manifest's dataset) with the dataset facts of the manifest, then the options,
+    then the ``key=value`` overrides; checked against the manifest (a conflict is an error).
+
+    Raises:
+        ValueError: both ``preset`` and ``config``, both ``epochs`` and ``max_steps``, an unknown preset
+            or override, or a config that does not fit the shards.
+    """
+    from lcps_model.losses import loss_preset
+    from lcps_model.train import TrainConfig, apply_overrides, check_dataset, run_preset, with_dataset
+    from schemas.manifest import read_manifest
+
+    if epochs is not None and max_steps is not None:
+        raise ValueError("pass either --epochs or --max-steps, not both.")
+    if preset is not None and config is not None:
+        raise ValueError("pass either --preset or --config, not both: --config already holds the model.")
+    manifest = read_manifest(shards)
+    if config is not None:
+        data = _read_json(config)
+        cfg = TrainConfig.from_dict(data["train"] if "train" in data and "model" not in data else data)
+    else:
+        name = preset or _DATASET_PRESET.get(manifest.dataset)
+        if name is None:
+            raise ValueError(f"{shards}: unknown dataset {manifest.dataset!r} in the manifest; pass --preset.")
+        cfg = with_dataset(run_preset(name), manifest.classes)
+    switches = {"fusion": fusion, "sara": sara, "use_fog": fog}
+    model = dataclasses.replace(cfg.model, **{k: v for k, v in switches.items() if v is not None})
+    options = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr": lr, "seed": seed,
+               "image_weights": None if image_weights is None else str(image_weights),
+               "init_from": None if init_from is None else str(init_from)}
+    cfg = dataclasses.replace(cfg, model=model, **{k: v for k, v in options.items() if v is not None})
+    if loss is not None:
+        cfg = dataclasses.replace(cfg, loss=dataclasses.replace(loss_preset(loss), ignore_index=cfg.loss.ignore_index))
+    if max_steps is None and epochs is not None:
+        cfg = dataclasses.replace(cfg, max_steps=None)
+    cfg = apply_overrides(cfg, list(overrides))
+    check_dataset(cfg, manifest.classes, str(shards))
+    return cfg
+
+
+def _read_json(path: Path) -> dict:
+    import json
+
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such config file (pass a run folder's config.json).")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err}); pass a run folder's config.json.") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object (a run folder's config.json), got {type(data).__name__}.")
+    return data
 
 
 def main() -> None:

@@ -217,6 +217,13 @@ class ModelConfig:
         _check(self.pvp_layer_scale is None or self.pvp_layer_scale > 0.0,
                f"ModelConfig.pvp_layer_scale must be None or > 0; got {self.pvp_layer_scale!r}")
 
+    @classmethod
+    def from_dict(cls, data: dict) -> "ModelConfig":
+        """Inverse of ``dataclasses.asdict`` (JSON lists back to tuples; unknown keys are an error)."""
+        from lcps_model.config_io import build_dataclass
+
+        return build_dataclass(cls, data, "ModelConfig")
+
     @property
     def point_feature_dim(self) -> int:
         """Width of the per-point MLP features (256 officially)."""
@@ -289,6 +296,20 @@ def _official(family: str) -> ModelConfig:
     cfg = _row(family, "full")
     grid = replace(cfg.grid, phi_range=(-OFFICIAL_PHI_BOUND, OFFICIAL_PHI_BOUND))
     return replace(cfg, grid=grid, compat="official")
+
+
+def preset_family(name: str) -> str:
+    """The dataset family of a :func:`model_preset` name ("nuscenes", "semantickitti" or "tiny"),
+    which picks the training schedule of the run presets (``lcps_model.train.config.run_preset``).
+
+    Raises:
+        ValueError: for an unknown name, listing the valid ones.
+    """
+    if name in _OFFICIAL:
+        return _OFFICIAL[name]
+    if name not in _PRESETS:
+        raise ValueError(f"unknown model preset {name!r}; valid presets: {', '.join(preset_names())}")
+    return _PRESETS[name][0]
 
 
 def preset_names() -> tuple[str, ...]:

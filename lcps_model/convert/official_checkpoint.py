@@ -16,11 +16,11 @@ from typing import Any
 
 import torch
 
-from lcps_model.config import ModelConfig, model_preset
+from lcps_model.config import ModelConfig
 from lcps_model.convert.state_dict import ConversionReport, convert_official_state_dict
 from lcps_model.network import LCPSNet
 from lcps_model.train.checkpoint import save_checkpoint
-from lcps_model.train.config import TrainConfig
+from lcps_model.train.config import run_preset, with_dataset
 from schemas.classes import nuscenes_class_info, semantickitti_class_info
 
 DATASETS = {"nuscenes": nuscenes_class_info, "semantickitti": semantickitti_class_info}
@@ -59,8 +59,7 @@ def _is_state_dict(data: Mapping) -> bool:
 
 def official_model_config(dataset: str, classes: dict[str, Any]) -> ModelConfig:
     """The official-compatible preset of ``dataset`` with its class block."""
-    return dataclasses.replace(model_preset(f"{dataset}-official"), num_classes=len(classes["names"]),
-                               thing_classes=tuple(int(t) for t in classes["things"]))
+    return with_dataset(run_preset(f"{dataset}-official"), classes).model
 
 
 def convert_official_checkpoint(checkpoint: str | os.PathLike, dataset: str,
@@ -87,7 +86,7 @@ def convert_official_checkpoint(checkpoint: str | os.PathLike, dataset: str,
         target = LCPSNet(cfg).state_dict()  # keys and shapes only
     official = read_official_state_dict(checkpoint)
     state, report = convert_official_state_dict(official, target, source=str(checkpoint))
-    train_config = TrainConfig(model=f"{dataset}-official")
+    train_config = with_dataset(run_preset(f"{dataset}-official"), classes)
     save_checkpoint(out, {
         "model": state, "model_config": dataclasses.asdict(cfg), "classes": classes,
         "train_config": train_config.to_dict(), "step": 0, "epoch": 0, "best_pq": None,

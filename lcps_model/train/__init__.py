@@ -1,7 +1,8 @@
-"""Training: configuration and presets, the loop, checkpoints, DDP context, LR schedule."""
+"""Training: the run configuration and its presets, the loop, checkpoints, DDP context, LR schedule."""
 
-from lcps_model.train.config import TRAIN_PRESETS, TrainConfig, apply_overrides, train_preset
+from lcps_model.config_io import apply_overrides
+from lcps_model.train.config import TrainConfig, check_dataset, run_preset, run_preset_names, with_dataset
 from lcps_model.train.loop import NonFiniteLossError, TrainResult, train
 
-__all__ = ["TRAIN_PRESETS", "NonFiniteLossError", "TrainConfig", "TrainResult", "apply_overrides", "train",
-           "train_preset"]
+__all__ = ["NonFiniteLossError", "TrainConfig", "TrainResult", "apply_overrides", "check_dataset", "run_preset",
+           "run_preset_names", "train", "with_dataset"]

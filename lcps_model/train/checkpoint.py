@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from lcps_model.config import GridConfig, ModelConfig
+from lcps_model.config import ModelConfig
 from lcps_model.network import LCPSNet
 from schemas.atomic import write_bytes_atomic
 
@@ -78,14 +78,11 @@ def restore_rng_state(state: dict[str, Any]) -> None:
 
 
 def model_config_from_dict(data: dict[str, Any]) -> ModelConfig:
-    """Inverse of ``dataclasses.asdict(ModelConfig)`` (lists back to tuples)."""
-    grid = data["grid"]
-    grid = GridConfig(shape=tuple(grid["shape"]), rho_range=tuple(grid["rho_range"]),
-                      phi_range=tuple(grid["phi_range"]), z_range=tuple(grid["z_range"]))
-    rest = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k != "grid"}
+    """Inverse of ``dataclasses.asdict(ModelConfig)`` (``ModelConfig.from_dict``, with the checkpoint named
+    in the error)."""
     try:
-        return ModelConfig(grid=grid, **rest)
-    except TypeError as err:
+        return ModelConfig.from_dict(data)
+    except ValueError as err:
         raise ValueError(f"model config does not fit this toolkit's ModelConfig ({err}); the checkpoint was written "
                          "by another version") from None
 

@@ -1,30 +1,40 @@
-"""Training configuration: a frozen dataclass, named presets, ``key=value`` overrides, JSON round trip."""
+"""The run configuration: one frozen dataclass holding the model, the loss, the data and the schedule.
+
+A run is defined by a :class:`TrainConfig` alone. Presets build whole runs (:func:`run_preset`),
+``key=value`` overrides with dotted paths reach every field (``model.grid.shape=[120,90,16]``,
+``loss.center_weight=10``; :func:`lcps_model.config_io.apply_overrides`), and the ``train`` block
+of a run folder's ``config.json`` rebuilds the run exactly (:meth:`TrainConfig.from_dict`).
+
+The shard manifest supplies the dataset facts (class count, thing classes, ignore index):
+:func:`with_dataset` copies them into a preset's config once, and :func:`check_dataset` refuses a
+config that disagrees with the shards it is trained on, instead of overwriting it.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import types
-import typing
 from dataclasses import dataclass, field
 from typing import Any
 
-from lcps_model.config import ModelConfig, model_preset
+from lcps_model.config import ModelConfig, model_preset, preset_family, preset_names
+from lcps_model.config_io import apply_overrides, build_dataclass
 from lcps_model.data.augment import AugmentConfig
 from lcps_model.evaluate import PostprocessConfig
 from lcps_model.losses import LossConfig
 
+__all__ = ["TrainConfig", "apply_overrides", "check_dataset", "run_preset", "run_preset_names", "with_dataset"]
+
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything that defines a training run (SPEC §6); saved as ``config.json`` in the run folder.
+    """Everything that defines a training run (docs/design.md, Training); saved as the ``train``
+    block of ``config.json`` in the run folder.
 
     Attributes:
-        model: model preset name (lcps_model.config.model_preset, e.g. "nuscenes" = full LCPS,
-            "nuscenes-baseline" = LiDAR only); class counts come from the shard manifest.
-        fusion: override of the preset's ``ModelConfig.fusion`` ("none" | "sc" | "pvp"), or None.
-        sara: override of the preset's ``ModelConfig.sara``, or None.
-        use_fog: override of the preset's ``ModelConfig.use_fog``, or None.
+        model: the network (``lcps_model.config.ModelConfig``); its ``num_classes`` and
+            ``thing_classes`` must match the shard manifest (:func:`with_dataset`).
+        loss: loss weights and masks; its ``ignore_index`` must match the manifest.
         image_weights: local torchvision ``resnet18`` state-dict file for the image branch's
             encoder (ImageNet initialisation), or None (random initialisation; never downloaded).
         init_from: an ``lcps-train`` checkpoint whose weights initialise every tensor of the same
@@ -40,14 +50,11 @@ class TrainConfig:
         lr_decay_factor: paper: 0.1 (0.004 -> 0.0004).
         weight_decay: Adam weight decay.
         grad_clip: clip the gradient norm to this value, or None.
-        seed: seeds the weights, the frame order and the augmentation.
+        seed: seeds the weights, the frame order, the augmentation and the training draws (DropBlock).
         workers: DataLoader worker processes (results do not depend on it).
         augment: training augmentation ranges; ``use_augment`` False trains on raw frames.
         use_augment: apply ``augment`` during training (never at evaluation).
-        loss: loss weights and masks.
-        postprocess: panoptic grouping used by validation.
-        load_images: read the camera images even for a LiDAR-only model (a model with an image
-            branch always reads them).
+        postprocess: panoptic grouping used by validation and by the predictor of the checkpoints.
         val_every_steps: validate every N steps, or None for the end of every epoch.
         max_val_frames: validate on the first N frames only, or None for all.
         log_every: write a metrics line every N steps.
@@ -55,10 +62,8 @@ class TrainConfig:
         sync_bn: convert BatchNorm to SyncBatchNorm under multi-GPU DDP.
     """
 
-    model: str = "nuscenes"
-    fusion: str | None = None
-    sara: bool | None = None
-    use_fog: bool | None = None
+    model: ModelConfig = field(default_factory=lambda: model_preset("nuscenes"))
+    loss: LossConfig = field(default_factory=LossConfig)
     image_weights: str | None = None
     init_from: str | None = None
     epochs: int = 120
@@ -73,9 +78,7 @@ class TrainConfig:
     workers: int = 4
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     use_augment: bool = True
-    loss: LossConfig = field(default_factory=LossConfig)
     postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
-    load_images: bool = False
     val_every_steps: int | None = None
     max_val_frames: int | None = None
     log_every: int = 10
@@ -98,22 +101,8 @@ class TrainConfig:
         if self.workers < 0:
             raise ValueError(f"TrainConfig.workers={self.workers} must be >= 0.")
 
-    def model_config(self, classes: dict[str, Any]) -> ModelConfig:
-        """The run's ModelConfig: the ``model`` preset with the switch overrides and the class block.
-
-        Args:
-            classes: the shard manifest's ``classes`` block (``names``, ``things``).
-
-        Raises:
-            ValueError: unknown preset or an invalid switch combination (e.g. sara without fusion).
-        """
-        switches = {"fusion": self.fusion, "sara": self.sara, "use_fog": self.use_fog}
-        return dataclasses.replace(model_preset(self.model), num_classes=len(classes["names"]),
-                                   thing_classes=tuple(int(t) for t in classes["things"]),
-                                   **{k: v for k, v in switches.items() if v is not None})
-
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready nested dict."""
+        """JSON-ready nested dict (the ``train`` block of config.json)."""
         return dataclasses.asdict(self)
 
     def to_json(self) -> str:
@@ -122,123 +111,71 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
         """Inverse of ``to_dict`` (unknown keys are an error)."""
-        return _build(cls, data, "TrainConfig")
+        if isinstance(data, dict) and isinstance(data.get("model"), str):
+            raise ValueError(f"TrainConfig: 'model' is the preset name {data['model']!r}, the layout of runs written "
+                             "before the model config moved into the run config; rebuild the run with "
+                             f"`lcps-train --preset {data['model']}` (its weights still load for evaluation).")
+        return build_dataclass(cls, data, "TrainConfig")
 
 
-def _nuscenes() -> TrainConfig:
-    return TrainConfig()
+# Schedules per dataset family (the paper's for the datasets; a short CPU one for tiny).
+_SCHEDULES: dict[str, dict[str, Any]] = {
+    "nuscenes": {},
+    "semantickitti": {},
+    "tiny": {"epochs": 2, "workers": 0, "log_every": 1, "checkpoint_every": 50},
+}
 
 
-def _semantickitti() -> TrainConfig:
-    return TrainConfig(model="semantickitti", postprocess=PostprocessConfig())
+def run_preset_names() -> tuple[str, ...]:
+    """Names accepted by :func:`run_preset` (the model presets, ``lcps_model.config.preset_names``)."""
+    return preset_names()
 
 
-def _tiny() -> TrainConfig:
-    # CPU tests and the demo: coarse grid, a couple of epochs, no worker processes.
-    return TrainConfig(model="tiny", epochs=2, workers=0, log_every=1, checkpoint_every=50)
+def run_preset(name: str) -> TrainConfig:
+    """A whole run: the model preset ``name`` with its family's schedule.
 
-
-TRAIN_PRESETS = {"nuscenes": _nuscenes, "semantickitti": _semantickitti, "tiny": _tiny}
-
-
-def train_preset(name: str) -> TrainConfig:
-    """A named training configuration: "nuscenes" / "semantickitti" (paper schedule: 120 epochs,
-    batch 2, Adam 0.004 decayed x0.1 after 100/120 of the run) or "tiny" (CPU tests and demo)."""
-    if name not in TRAIN_PRESETS:
-        raise ValueError(f"unknown training preset {name!r}; valid presets: {', '.join(TRAIN_PRESETS)}")
-    return TRAIN_PRESETS[name]()
-
-
-def apply_overrides(cfg: TrainConfig, overrides: list[str]) -> TrainConfig:
-    """Return ``cfg`` with ``key=value`` overrides applied; dotted keys reach nested configs.
-
-    Values are parsed as JSON (``0.5``, ``true``, ``null``, ``[1, 2]``), else taken as strings.
-    Example: ``["lr=0.001", "augment.flip_x_prob=0", "loss.center_mask=occupied"]``.
+    Args:
+        name: a model preset (``lcps_model.config.model_preset``): "nuscenes" / "semantickitti"
+            (full LCPS, paper schedule: 120 epochs, batch 2, Adam 0.004 decayed x0.1 after 100/120
+            of the run), any ablation row such as "nuscenes-baseline", the "-official" presets,
+            or "tiny[-row]" (CPU tests and the demo: 2 epochs, no worker processes).
 
     Raises:
-        ValueError: a malformed item, an unknown key (listing the valid ones) or a bad value.
+        ValueError: unknown name, listing the valid ones.
     """
-    data = cfg.to_dict()
-    for item in overrides:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"override {item!r} is not of the form key=value (e.g. lr=0.001).")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
-        node = data
-        parts = key.strip().split(".")
-        for depth, part in enumerate(parts):
-            if not isinstance(node, dict) or part not in node:
-                valid = sorted(node) if isinstance(node, dict) else []
-                raise ValueError(f"override {item!r}: unknown key {'.'.join(parts[:depth + 1])!r}; valid: {valid}")
-            if depth == len(parts) - 1:
-                if isinstance(node[part], dict):
-                    raise ValueError(f"override {item!r}: {key!r} is a group; set one of {sorted(node[part])}.")
-                node[part] = value
-            else:
-                node = node[part]
-    return TrainConfig.from_dict(data)
+    return TrainConfig(model=model_preset(name), **_SCHEDULES[preset_family(name)])
 
 
-def _build(cls: type, data: dict[str, Any], where: str):
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected a mapping, got {data!r}.")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ValueError(f"{where}: unknown keys {unknown}; valid: {sorted(names)}.")
-    kwargs = {k: _coerce(hints[k], v, f"{where}.{k}") for k, v in data.items()}
-    try:
-        return cls(**kwargs)
-    except TypeError as err:
-        raise ValueError(f"{where}: {err}") from None
+def with_dataset(cfg: TrainConfig, classes: dict[str, Any]) -> TrainConfig:
+    """``cfg`` with the dataset facts of a shard manifest's class block: ``model.num_classes``,
+    ``model.thing_classes`` and ``loss.ignore_index``.
+
+    Args:
+        classes: ``schemas.manifest.Manifest.classes`` (``names``, ``things``, ``ignore_index``).
+    """
+    model = dataclasses.replace(cfg.model, num_classes=len(classes["names"]),
+                                thing_classes=tuple(int(t) for t in classes["things"]))
+    loss = dataclasses.replace(cfg.loss, ignore_index=int(classes["ignore_index"]))
+    return dataclasses.replace(cfg, model=model, loss=loss)
 
 
-def _coerce(hint: Any, value: Any, where: str) -> Any:
-    """Check / convert a JSON value to the annotated type (ints to floats, lists to tuples)."""
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(hint)
-        if value is None and type(None) in options:
-            return None
-        errors = []
-        for option in options:
-            if option is type(None):
-                continue
-            try:
-                return _coerce(option, value, where)
-            except ValueError as err:
-                errors.append(str(err))
-        raise ValueError(errors[0] if errors else f"{where}: got {value!r}.")
-    if dataclasses.is_dataclass(hint):
-        return _build(hint, value, where)
-    if origin is typing.Literal:
-        if value not in typing.get_args(hint):
-            raise ValueError(f"{where}: got {value!r}, expected one of {typing.get_args(hint)}.")
-        return value
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{where}: expected a list, got {value!r}.")
-        args = typing.get_args(hint)
-        item = args[0] if args else Any
-        return tuple(value if item is Any else [_coerce(item, v, where) for v in value])
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"{where}: expected true or false, got {value!r}.")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{where}: expected an integer, got {value!r}.")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{where}: expected a number, got {value!r}.")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise ValueError(f"{where}: expected a string, got {value!r}.")
-        return value
-    return value
+def check_dataset(cfg: TrainConfig, classes: dict[str, Any], where: str) -> None:
+    """Refuse a config whose dataset facts differ from the shards' manifest.
+
+    Args:
+        classes: the manifest's class block.
+        where: the shard folder, named in the message.
+
+    Raises:
+        ValueError: naming each differing field, the config's and the manifest's value, and the fix.
+    """
+    expected = with_dataset(cfg, classes)
+    diffs = [(name, got, want) for name, got, want in (
+        ("model.num_classes", cfg.model.num_classes, expected.model.num_classes),
+        ("model.thing_classes", cfg.model.thing_classes, expected.model.thing_classes),
+        ("loss.ignore_index", cfg.loss.ignore_index, expected.loss.ignore_index)) if got != want]
+    if diffs:
+        listed = "; ".join(f"{name} is {got!r} in the config but {want!r} in the manifest" for name, got, want in diffs)
+        raise ValueError(f"{where}: the run config does not fit these shards: {listed}. The manifest is the source of "
+                         f"these dataset facts: build the config from a preset for these shards (lcps-train does), "
+                         f"or use lcps_model.train.config.with_dataset(cfg, manifest.classes).")

@@ -2,7 +2,7 @@
 
 Run folder (written by rank 0 only)::
 
-    RUN/config.json      resolved TrainConfig (plus the shard folders and resolved model config)
+    RUN/config.json      {"train": the TrainConfig (``lcps-train --config`` reruns it), the shard folders, steps}
     RUN/metrics.jsonl    one JSON object per line: {"kind": "train" | "val", "step", "epoch", ...}
     RUN/last.pt          latest checkpoint (every ``checkpoint_every`` steps, epoch end, run end)
     RUN/best.pt          checkpoint with the best validation PQ so far
@@ -30,7 +30,7 @@ from lcps_model.data.sampler import FrameSampler
 from lcps_model.evaluate import evaluate_dataset
 from lcps_model.network import LCPSNet
 from lcps_model.train.checkpoint import load_checkpoint, restore_rng_state, rng_state, save_checkpoint, unwrap
-from lcps_model.train.config import TrainConfig
+from lcps_model.train.config import TrainConfig, check_dataset
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
 from lcps_model.train.run_folder import append_metrics, check_resume_shards, prepare_fresh_run, truncate_metrics
 from lcps_model.train.schedule import step_decay
@@ -117,17 +117,19 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
 def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path | None, resume: bool,
            ctx: DistContext, stop_after_steps: int | None, progress: bool, overwrite: bool = False,
            events: TensorBoardLog | None = None) -> TrainResult:
+    if resume:
+        check_resume_shards(run_dir, train_folder)
     classes = read_manifest(train_folder).classes
-    model_cfg = cfg.model_config(classes)
-    load_images = cfg.load_images or model_cfg.uses_images
-    train_ds = ShardDataset(train_folder, load_images=load_images, augment=cfg.augment if cfg.use_augment else None)
+    check_dataset(cfg, classes, str(train_folder))
+    model_cfg, loss_cfg = cfg.model, cfg.loss
+    train_ds = ShardDataset(train_folder, load_images=model_cfg.uses_images,
+                            augment=cfg.augment if cfg.use_augment else None)
     val_ds = None
     if val_folder is not None:
-        val_ds = ShardDataset(val_folder, load_images=load_images)
+        val_ds = ShardDataset(val_folder, load_images=model_cfg.uses_images)
         if val_ds.manifest.classes["names"] != classes["names"]:
             raise ValueError(f"{val_folder}: class names differ from the training shards {train_folder}; "
                              f"validate on shards of the same dataset.")
-    loss_cfg = dataclasses.replace(cfg.loss, ignore_index=int(classes["ignore_index"]))
 
     # Weight init draws from the global RNG: seed it inside a fork so the caller's state is untouched.
     with torch.random.fork_rng(devices=[]):
@@ -141,7 +143,7 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     total_steps = cfg.max_steps if cfg.max_steps is not None else cfg.epochs * steps_per_epoch
     scheduler = step_decay(optimizer, total_steps, cfg.lr_decay_at, cfg.lr_decay_factor)
 
-    resolved = {"train": cfg.to_dict(), "model": dataclasses.asdict(model_cfg), "train_shards": str(train_folder),
+    resolved = {"train": cfg.to_dict(), "train_shards": str(train_folder),
                 "val_shards": None if val_folder is None else str(val_folder), "world_size": ctx.world_size,
                 "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
                 "warm_start": None if warm is None else {"source": warm.source, "loaded": len(warm.loaded),
@@ -149,7 +151,6 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     step = epoch = step_in_epoch = 0
     best_pq: float | None = None
     if resume:
-        check_resume_shards(run_dir, train_folder)
         state = load_checkpoint(run_dir / "last.pt", map_location=ctx.device)
         if state.get("classes", {}).get("names") != classes["names"]:
             raise ValueError(f"{run_dir / 'last.pt'}: trained on other classes than those of {train_folder}; resume "

@@ -13,7 +13,7 @@ from cli.eval import app
 from lcps_model.config import model_preset
 from lcps_model.data.testing import write_tiny_shards
 from lcps_model.network import LCPSNet
-from lcps_model.train import train_preset
+from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.classes import nuscenes_class_info
 
@@ -26,7 +26,7 @@ def test_eval_shards_prints_table_and_writes_metrics(tmp_path):
     cfg = model_preset("tiny")
     ckpt = save_checkpoint(tmp_path / "m.pt", {
         "model": LCPSNet(cfg).state_dict(), "model_config": dataclasses.asdict(cfg),
-        "train_config": train_preset("tiny").to_dict(), "classes": nuscenes_class_info()})
+        "train_config": run_preset("tiny").to_dict(), "classes": nuscenes_class_info()})
     out = tmp_path / "metrics.json"
     result = runner.invoke(app, ["shards", str(ckpt), str(shards), "--out", str(out), "--device", "cpu", "--no-progress"])
     assert result.exit_code == 0, result.output

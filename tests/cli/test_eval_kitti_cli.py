@@ -18,7 +18,7 @@ from lcps_model.data import ShardDataset
 from lcps_model.evaluate import evaluate_dataset
 from lcps_model.network import LCPSNet
 from lcps_model.predict import load_for_inference
-from lcps_model.train import train_preset
+from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.classes import SEMANTICKITTI_LEARNING_MAP, semantickitti_class_info
 
@@ -42,7 +42,7 @@ def kitti(tmp_path_factory):
         torch.manual_seed(2)
         net = LCPSNet(model_cfg)
     ckpt = save_checkpoint(base / "m.pt", {"model": net.state_dict(), "model_config": dataclasses.asdict(model_cfg),
-                                           "train_config": train_preset("tiny").to_dict(), "classes": classes})
+                                           "train_config": run_preset("tiny").to_dict(), "classes": classes})
     out = base / "pred"
     result = runner.invoke(predict_app, [str(ckpt), str(base / "shards"), "--out", str(out), "--device", "cpu",
                                          "--no-progress", "--render", "1"])

@@ -21,7 +21,7 @@ from cli.train import app as train_app
 from lcps_model.config import model_preset
 from lcps_model.data.testing import write_tiny_shards
 from lcps_model.network import LCPSNet
-from lcps_model.train import train_preset
+from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.classes import nuscenes_class_info
 
@@ -49,7 +49,7 @@ def _corrupt_npz(path: Path) -> None:
 def _tiny_checkpoint(path: Path, classes=None, preset: str = "tiny") -> Path:
     cfg = model_preset(preset)
     return save_checkpoint(path, {"model": LCPSNet(cfg).state_dict(), "model_config": dataclasses.asdict(cfg),
-                                  "train_config": train_preset("tiny").to_dict(),
+                                  "train_config": run_preset("tiny").to_dict(),
                                   "classes": classes or nuscenes_class_info()})
 
 

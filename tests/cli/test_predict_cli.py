@@ -18,7 +18,7 @@ from lcps_model.data import ShardDataset
 from lcps_model.evaluate import evaluate_dataset
 from lcps_model.network import LCPSNet
 from lcps_model.predict import load_for_inference
-from lcps_model.train import train_preset
+from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 
 runner = CliRunner()
@@ -32,7 +32,7 @@ def _tiny_checkpoint(path, classes):
         torch.manual_seed(1)
         net = LCPSNet(cfg)
     return save_checkpoint(path, {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
-                                  "train_config": train_preset("tiny").to_dict(), "classes": classes})
+                                  "train_config": run_preset("tiny").to_dict(), "classes": classes})
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ from lcps_model.config import model_preset
 from lcps_model.data.testing import write_tiny_shards
 from lcps_model.network import LCPSNet
 from lcps_model.render import frame_truth
-from lcps_model.train import train_preset
+from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.reader import ShardReader
 
@@ -29,7 +29,7 @@ def _checkpoint(path, classes):
         torch.manual_seed(1)
         net = LCPSNet(cfg)
     return save_checkpoint(path, {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
-                                  "train_config": train_preset("tiny").to_dict(), "classes": classes})
+                                  "train_config": run_preset("tiny").to_dict(), "classes": classes})
 
 
 @pytest.fixture

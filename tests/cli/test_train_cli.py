@@ -79,3 +79,41 @@ def test_loss_preset_option_reaches_the_run_config(tmp_path):
     assert (loss["offset_mask"], loss["fog_mask"], loss["fog_weight"]) == ("thing_cells", "all", 1.0)
     bad = runner.invoke(app, [str(shards), "--out", str(tmp_path / "r2"), "--loss", "official"])
     assert bad.exit_code == 1 and "unknown loss preset 'official'" in bad.output and "Traceback" not in bad.output
+
+
+def test_config_of_a_run_retrains_bit_identically(tmp_path):
+    import torch
+
+    from lcps_model.train.checkpoint import load_checkpoint
+
+    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=80)
+    first = tmp_path / "a"
+    result = runner.invoke(app, [str(shards), "--out", str(first), "--preset", "tiny-full", "--max-steps", "2",
+                                 "--batch-size", "1", "--seed", "3", "--set", "model.grid.shape=[30,20,4]",
+                                 "--set", "model.pvp_heads=4", "--set", "loss.center_weight=10", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    saved = json.loads((first / "config.json").read_text())["train"]
+    assert saved["model"]["grid"]["shape"] == [30, 20, 4] and saved["model"]["pvp_heads"] == 4
+    assert saved["loss"]["center_weight"] == 10.0 and saved["seed"] == 3
+    again = runner.invoke(app, [str(shards), "--out", str(tmp_path / "b"), "--config", str(first / "config.json"),
+                                "--no-progress"])
+    assert again.exit_code == 0, again.output
+    assert json.loads((tmp_path / "b" / "config.json").read_text())["train"] == saved
+    a, b = load_checkpoint(first / "last.pt"), load_checkpoint(tmp_path / "b" / "last.pt")
+    assert a["model"].keys() == b["model"].keys()
+    for name, value in a["model"].items():
+        assert torch.equal(value, b["model"][name]), name
+    both = runner.invoke(app, [str(shards), "--out", str(tmp_path / "c"), "--config", str(first / "config.json"),
+                               "--preset", "tiny"])
+    assert both.exit_code == 1 and "either --preset or --config" in both.output
+
+
+def test_a_config_that_contradicts_the_manifest_is_refused(tmp_path):
+    shards = write_tiny_shards(tmp_path / "s", num_frames=1, points_per_frame=80)
+    for override, field in (("loss.ignore_index=3", "loss.ignore_index"), ("model.num_classes=20", "model.num_classes")):
+        result = runner.invoke(app, [str(shards), "--out", str(tmp_path / "r"), "--preset", "tiny", "--set", override])
+        assert result.exit_code == 1 and field in result.output and "manifest" in result.output, result.output
+        assert not (tmp_path / "r").exists()
+    unknown = runner.invoke(app, [str(shards), "--out", str(tmp_path / "r"), "--preset", "tiny",
+                                  "--set", "model.pvp.heads=4"])
+    assert unknown.exit_code == 1 and "unknown key 'model.pvp'" in unknown.output

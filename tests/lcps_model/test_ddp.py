@@ -10,7 +10,7 @@ import torch
 import torch.multiprocessing as mp
 
 from lcps_model.data.testing import write_tiny_shards
-from lcps_model.train import apply_overrides, train, train_preset
+from lcps_model.train import apply_overrides, train, run_preset
 
 
 def _free_port() -> int:
@@ -23,7 +23,7 @@ def _worker(rank: int, world_size: int, port: int, shards: str, run_dir: str, ou
     os.environ.update({"MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "RANK": str(rank),
                        "WORLD_SIZE": str(world_size), "LOCAL_RANK": str(rank)})
     torch.set_num_threads(1)
-    cfg = apply_overrides(train_preset("tiny"), ["max_steps=2", "batch_size=1"])
+    cfg = apply_overrides(run_preset("tiny"), ["max_steps=2", "batch_size=1"])
     result = train(cfg, shards, run_dir, device="cpu", progress=False)
     # Parameters are synchronised by DDP; BatchNorm running statistics stay per rank (no SyncBN on CPU).
     params = {name: p.detach() for name, p in result.model.named_parameters()}

@@ -14,7 +14,7 @@ from lcps_model.data.testing import write_tiny_shards
 from lcps_model.evaluate import evaluate_dataset
 from lcps_model.losses import LossConfig
 from lcps_model.network import LCPSNet
-from lcps_model.train import apply_overrides, train, train_preset
+from lcps_model.train import apply_overrides, train, run_preset
 from lcps_model.train.checkpoint import load_model
 from lcps_model.train.step import forward_loss
 
@@ -65,10 +65,9 @@ def test_fused_model_needs_images_from_the_loader(shards):
 
 
 def test_train_and_evaluate_full_model_end_to_end(tmp_path, shards):
-    cfg = apply_overrides(train_preset("tiny"), ["model=\"tiny-sc\"", "max_steps=2", "batch_size=2", "use_fog=true",
-                                                 "sara=true"])
+    cfg = apply_overrides(run_preset("tiny-sc"), ["max_steps=2", "batch_size=2", "model.use_fog=true", "model.sara=true"])
     result = train(cfg, shards, tmp_path / "run", device="cpu", progress=False)
-    saved = json.loads((tmp_path / "run" / "config.json").read_text())["model"]
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())["train"]["model"]
     assert (saved["fusion"], saved["sara"], saved["use_fog"]) == ("sc", True, True)
     assert {"pixel", "fog"} <= result.last_loss.keys()
     net, _ = load_model(tmp_path / "run" / "last.pt")
@@ -78,9 +77,8 @@ def test_train_and_evaluate_full_model_end_to_end(tmp_path, shards):
 
 
 def test_switch_overrides_are_validated(shards, tmp_path):
-    cfg = dataclasses.replace(train_preset("tiny"), sara=True, max_steps=1)  # tiny = LiDAR only: SARA has no fusion
-    with pytest.raises(ValueError, match="sara=True needs an image fusion"):
-        train(cfg, shards, tmp_path / "bad", device="cpu", progress=False)
+    with pytest.raises(ValueError, match="sara=True needs an image fusion"):  # tiny = LiDAR only: SARA has no fusion
+        apply_overrides(run_preset("tiny"), ["model.sara=true", "max_steps=1"])
 
 
 def test_cli_switch_flags_reach_the_run_config(tmp_path, shards):
@@ -97,7 +95,8 @@ def test_cli_switch_flags_reach_the_run_config(tmp_path, shards):
                              "--no-fog", "--max-steps", "1", "--batch-size", "1", "--no-progress"])
     assert ok.exit_code == 0, ok.output
     saved = json.loads((run / "config.json").read_text())
-    assert saved["train"]["model"] == "tiny-pvp" and saved["train"]["lr"] == train_preset("tiny").lr
-    assert (saved["model"]["fusion"], saved["model"]["sara"], saved["model"]["use_fog"]) == ("sc", True, False)
+    model = saved["train"]["model"]
+    assert model["pvp_heads"] == run_preset("tiny-pvp").model.pvp_heads and saved["train"]["lr"] == run_preset("tiny").lr
+    assert (model["fusion"], model["sara"], model["use_fog"]) == ("sc", True, False)
     refused = runner.invoke(app, [str(shards), "--out", str(run), "--resume", "--no-sara"])
     assert refused.exit_code == 1 and "cannot be combined with --resume" in refused.output

@@ -18,7 +18,7 @@ from lcps_model.network import LCPSNet
 from lcps_model.predict import (
     LoadedModel, iterate_predictions, load_for_inference, network_input, open_dataset, semantic_from_logits,
 )
-from lcps_model.train import train_preset
+from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.classes import nuscenes_class_info
 
@@ -34,7 +34,7 @@ def tiny_checkpoint(path, classes=None, seed=0):
         torch.manual_seed(seed)
         net = LCPSNet(cfg)
     return save_checkpoint(path, {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
-                                  "train_config": train_preset("tiny").to_dict(), "classes": classes})
+                                  "train_config": run_preset("tiny").to_dict(), "classes": classes})
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +132,7 @@ def test_fused_checkpoint_predicts_with_images(tmp_path):
         torch.manual_seed(0)
         net = LCPSNet(cfg)
     ckpt = save_checkpoint(tmp_path / "f.pt", {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
-                                               "train_config": train_preset("tiny").to_dict(),
+                                               "train_config": run_preset("tiny").to_dict(),
                                                "classes": nuscenes_class_info()})
     model = load_for_inference(ckpt, CPU)
     assert model.uses_camera

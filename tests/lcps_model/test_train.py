@@ -12,22 +12,22 @@ import pytest
 import torch
 
 from lcps_model.data.testing import write_tiny_shards
-from lcps_model.train import NonFiniteLossError, TrainConfig, apply_overrides, train, train_preset
+from lcps_model.train import NonFiniteLossError, TrainConfig, apply_overrides, train, run_preset
 from lcps_model.train.checkpoint import load_checkpoint, load_model
 from lcps_model.train.schedule import decay_step, step_decay
 
 
 def test_presets_and_json_round_trip():
     for name in ("tiny", "nuscenes", "semantickitti"):
-        cfg = train_preset(name)
+        cfg = run_preset(name)
         assert TrainConfig.from_dict(json.loads(cfg.to_json())) == cfg
-    assert train_preset("nuscenes").lr == 0.004 and train_preset("nuscenes").epochs == 120
+    assert run_preset("nuscenes").lr == 0.004 and run_preset("nuscenes").epochs == 120
     with pytest.raises(ValueError, match="valid presets"):
-        train_preset("waymo")
+        run_preset("waymo")
 
 
 def test_overrides_nested_typed_and_errors():
-    cfg = apply_overrides(train_preset("tiny"), ["lr=1", "augment.flip_x_prob=0", "max_steps=7",
+    cfg = apply_overrides(run_preset("tiny"), ["lr=1", "augment.flip_x_prob=0", "max_steps=7",
                                                   "loss.center_mask=occupied", "grad_clip=null"])
     assert cfg.lr == 1.0 and isinstance(cfg.lr, float) and cfg.augment.flip_x_prob == 0.0
     assert cfg.max_steps == 7 and cfg.loss.center_mask == "occupied" and cfg.grad_clip is None
@@ -55,7 +55,7 @@ def test_step_decay_matches_paper_schedule():
 
 
 def _cfg(**kw) -> TrainConfig:
-    return apply_overrides(train_preset("tiny"), [f"{k}={json.dumps(v)}" for k, v in kw.items()])
+    return apply_overrides(run_preset("tiny"), [f"{k}={json.dumps(v)}" for k, v in kw.items()])
 
 
 def test_resume_continues_exactly(tmp_path):
@@ -85,7 +85,8 @@ def test_run_folder_validation_and_best_checkpoint(tmp_path):
     result = train(_cfg(epochs=2, batch_size=2, max_val_frames=1), shards, tmp_path / "run", val_folder=shards, device="cpu", progress=False)
     run = tmp_path / "run"
     config = json.loads((run / "config.json").read_text())
-    assert config["train"]["model"] == "tiny" and config["total_steps"] == 2 and config["model"]["num_classes"] == 17
+    assert TrainConfig.from_dict(config["train"]).model == run_preset("tiny").model
+    assert config["total_steps"] == 2 and config["train"]["model"]["num_classes"] == 17
     lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     kinds = [line["kind"] for line in lines]
     assert kinds == ["train", "val", "train", "val"]

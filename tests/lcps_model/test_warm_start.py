@@ -11,7 +11,7 @@ import torch
 from lcps_model.config import model_preset
 from lcps_model.data.testing import write_tiny_shards
 from lcps_model.network import LCPSNet
-from lcps_model.train import TrainConfig, train, train_preset
+from lcps_model.train import TrainConfig, train, run_preset
 from lcps_model.train.checkpoint import load_checkpoint
 from lcps_model.train.warm_start import warm_start, warm_start_from_file
 
@@ -55,10 +55,10 @@ def test_shape_mismatch_and_foreign_state_dict_are_refused():
 
 def test_training_run_warm_starts_from_a_baseline_checkpoint(tmp_path):
     shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=80)
-    base_cfg = dataclasses.replace(train_preset("tiny"), model="tiny-baseline", max_steps=1, batch_size=1)
+    base_cfg = dataclasses.replace(run_preset("tiny-baseline"), max_steps=1, batch_size=1)
     train(base_cfg, shards, tmp_path / "base", device="cpu", progress=False)
     ckpt = tmp_path / "base" / "last.pt"
-    fused_cfg = dataclasses.replace(base_cfg, model="tiny-full", init_from=str(ckpt))
+    fused_cfg = dataclasses.replace(base_cfg, model=run_preset("tiny-full").model, init_from=str(ckpt))
     # Zero learning rate: the warm-started weights must come out of the run unchanged.
     fused_cfg = dataclasses.replace(fused_cfg, lr=1e-30)
     train(fused_cfg, shards, tmp_path / "fused", device="cpu", progress=False)
