@@ -157,7 +157,7 @@ def view(
 def synth(
     out: Path = typer.Option(..., help="root folder of the generated dataset."),
     dataset: str = typer.Option("nuscenes", help="nuscenes (nuScenes layout) | semantickitti (sequences/ layout)."),
-    preset: str = typer.Option("test", help="nuscenes: test | demo | full; semantickitti: test | default."),
+    preset: str = typer.Option("test", help="nuscenes: test | demo | full | camera-gain; semantickitti: test | default."),
     seed: Optional[int] = typer.Option(None, help="RNG seed (default: the preset's)."),
     scenes: Optional[list[str]] = typer.Option(None, help="scene (nuscenes) or sequence (semantickitti) names (repeat the option)."),
     keyframes: Optional[int] = typer.Option(None, min=1, help="keyframes per scene / scans per sequence (default: the preset's)."),

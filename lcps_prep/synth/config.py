@@ -61,6 +61,9 @@ class SynthConfig:
         "demo": 800x450, 3 mini_train scenes + scene-0103 (mini_val), 6 keyframes each, no camera sweeps.
         "full": 1600x900, the 10 mini scenes, 40 keyframes each (like v1.0-mini), no camera sweeps
         and no truth images (slow: about 2,400 full-size renders).
+        "camera-gain": the data of the camera-gain experiment (docs/fusion.md): the 10 mini scenes
+        (mini_train for training, mini_val held out), 6 keyframes each at 480x270, no sweeps, 720
+        azimuth steps, 10 far objects and 6 extra colour twins per scene, no truth images.
         """
         base = SynthConfig()
         presets = {
@@ -69,6 +72,9 @@ class SynthConfig:
                             scenes=_MINI_TRAIN[:3] + _MINI_VAL[:1]),
             "full": replace(base, width=1600, height=900, keyframes_per_scene=40, camera_sweeps=False,
                             scenes=_MINI_TRAIN + _MINI_VAL, write_truth_images=False),
+            "camera-gain": replace(base, width=480, height=270, keyframes_per_scene=6, scenes=_MINI_TRAIN + _MINI_VAL,
+                                   lidar_sweeps=False, camera_sweeps=False, azimuth_steps=720, n_far=10, n_twins=6,
+                                   write_truth_images=False),
         }
         if name not in presets:
             raise ValueError(f"Unknown SynthConfig preset {name!r}; choose one of {sorted(presets)}.")
