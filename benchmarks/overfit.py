@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--target", type=float, default=0.9)
     parser.add_argument("--model", default="tiny")
     parser.add_argument("--grid", type=int, nargs=3, default=[120, 90, 16], metavar=("R", "P", "Z"),
-                        help="grid shape replacing the preset's (default 120 90 16, the CI size of SPEC §12). "
+                        help="grid shape replacing the preset's (default 120 90 16, the CI size of docs/design.md, Network, Presets). "
                              "The tiny preset's own 60x45x8 cells (1.7 m x 8 deg) are coarser than the "
                              "boundaries between stuff classes and plateau near PQ 0.82 on one frame.")
     parser.add_argument("--azimuth-steps", type=int, default=360,

@@ -76,7 +76,7 @@ def semantickitti(
                                              help="accept a split whose scenes are not all present (manifest records it as partial)."),
     workers: int = typer.Option(1, min=1, help="worker processes; the output does not depend on it."),
     image_scale: float = typer.Option(1.0, help="stored image size = round(original * scale); 1.0 keeps 1241x376."),
-    min_depth: float = typer.Option(0.0, help="metres; pairs need camera depth > min_depth (SPEC §3: > 0)."),
+    min_depth: float = typer.Option(0.0, help="metres; pairs need camera depth > min_depth (docs/design.md: > 0 for SemanticKITTI)."),
     on_error: str = typer.Option("fail", help="fail: stop at a bad scan; skip: record it and go on."),
     frames_per_shard: int = typer.Option(16, min=1, help="scans of one sequence per shard file."),
     jpeg_quality: int = typer.Option(90, help="quality of the re-encoded images."),

@@ -1,10 +1,10 @@
-"""Model and grid configuration of the LCPS network (SPEC §5), as frozen dataclasses with presets.
+"""Model and grid configuration of the LCPS network (docs/design.md, Network), as frozen dataclasses with presets.
 
 Class counts here are defaults for a dataset; the training command replaces them with the class
 block of the shard manifest (``dataclasses.replace(cfg, num_classes=..., thing_classes=...)``).
 
 Every fusion part is a switch (``fusion``, ``sara``, ``use_fog``), so the paper's ablation rows
-(SPEC §10) are presets: ``<family>-baseline`` (LiDAR only), ``<family>-sc`` (ACPA + SC),
+(docs/design.md, Reference numbers) are presets: ``<family>-baseline`` (LiDAR only), ``<family>-sc`` (ACPA + SC),
 ``<family>-pvp`` (ACPA + PVP), ``<family>-sara-pvp`` (ACPA + SARA + PVP) and ``<family>-full``
 (+ FOG) for the families ``nuscenes``, ``semantickitti`` and ``tiny``. The bare dataset names
 ``nuscenes`` and ``semantickitti`` are the full model; the bare ``tiny`` stays the LiDAR-only
@@ -276,7 +276,7 @@ ABLATION_ROWS: dict[str, tuple[str, bool, bool]] = {
     "sara-pvp": ("pvp", True, False),
     "full": ("pvp", True, True),
 }
-"""Paper ablation rows (SPEC §10) as (fusion, sara, use_fog): 72.9 / 76.8 / 77.5 / 79.2 / 79.8 PQ."""
+"""Paper ablation rows (docs/design.md, Reference numbers) as (fusion, sara, use_fog): 72.9 / 76.8 / 77.5 / 79.2 / 79.8 PQ."""
 
 _FAMILIES = {"nuscenes": _nuscenes, "semantickitti": _semantickitti, "tiny": _tiny}
 _BARE_ROW = {"nuscenes": "full", "semantickitti": "full", "tiny": "baseline"}

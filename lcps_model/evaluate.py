@@ -1,4 +1,4 @@
-"""Inference, panoptic post-processing and PQ evaluation of a model over a shard folder (SPEC §7, §8)."""
+"""Inference, panoptic post-processing and PQ evaluation of a model over a shard folder (docs/design.md, Post-processing and Evaluation)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from lcps_model.postprocess import frame_panoptic
 
 @dataclass(frozen=True)
 class PostprocessConfig:
-    """Panoptic grouping (SPEC §7).
+    """Panoptic grouping (docs/design.md, Post-processing).
 
     Attributes:
         threshold: centre heatmap threshold (exclusive).
@@ -46,7 +46,7 @@ def predict_batch(net: nn.Module, batch: Batch, thing_classes: tuple[int, ...], 
         net: LCPSNet in eval mode, on the batch's device.
         batch: the frames, on the net's device (with images when the net has an image branch).
         thing_classes: thing class ids.
-        ignore_index: never predicted; every point gets the best other class (SPEC §9).
+        ignore_index: never predicted; every point gets the best other class (docs/design.md, Benchmark outputs).
         post: grouping parameters.
 
     Returns:
@@ -137,7 +137,7 @@ def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: Postpr
 
 
 def read_panoptic_submission(path: Path, num_points: int, num_classes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Read one nuScenes panoptic prediction file (SPEC §9).
+    """Read one nuScenes panoptic prediction file (docs/design.md, Benchmark outputs).
 
     Args:
         path: ``<lidar_token>_panoptic.npz`` with key ``data``: (N,) uint16 ``class * 1000 + instance``.

@@ -1,4 +1,4 @@
-"""LCPS network assembly (SPEC §5, §10): the LiDAR-only baseline and every fusion ablation row.
+"""LCPS network assembly (docs/design.md, Network and Reference numbers): the LiDAR-only baseline and every fusion ablation row.
 
 ``ModelConfig.fusion`` / ``sara`` / ``use_fog`` switch the parts (presets in ``lcps_model.config``).
 Stages of ``forward`` (each a method, so variants can subclass and replace one):

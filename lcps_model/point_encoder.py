@@ -1,4 +1,4 @@
-"""Point MLP stream and cylinder (voxel) stream of the LiDAR branch (SPEC §5, official Cylinder3D)."""
+"""Point MLP stream and cylinder (voxel) stream of the LiDAR branch (docs/design.md, Network, official Cylinder3D)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ def scatter_max(src: Tensor, index: Tensor, num_segments: int) -> Tensor:
     """Row-wise maximum of ``src`` over the rows that share an ``index``.
 
     Initialised with -inf (not zeros) so that the gradient of a maximum goes whole to its winner
-    (SPEC §12); a segment without rows stays -inf, which callers with empty segments must handle.
+    (docs/design.md, Sparse convolution); a segment without rows stays -inf, which callers with empty segments must handle.
 
     Args:
         src: (N, C) float features.

@@ -1,4 +1,4 @@
-"""Panoptic post-processing of one frame (SPEC §7; fixes SPEC §11.6 and §11.7).
+"""Panoptic post-processing of one frame (docs/design.md, Post-processing; fixes official defects 6 and 7).
 
 Cells are addressed by integer (rho, phi) indices; a cell moved by its predicted offset lands
 at ``index + offset`` in the same index frame as the centre cells (see ``lcps_model.targets``).

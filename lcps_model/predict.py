@@ -1,6 +1,6 @@
 """Run a trained model over every frame of a shard folder: per-frame semantic and panoptic predictions.
 
-Evaluation mode, no augmentation; each frame's result depends only on that frame (SPEC §11.3), so
+Evaluation mode, no augmentation; each frame's result depends only on that frame (docs/design.md, Official-code defects not copied, 3), so
 batch size and order do not change it. Export (``lcps_model.export``) and pictures
 (``lcps_model.render``) consume the ``FramePrediction`` records this module yields.
 """
@@ -98,7 +98,7 @@ def load_for_inference(checkpoint: str | os.PathLike, device: torch.device) -> L
 
 
 def semantic_from_logits(logits: Tensor, ignore_index: int) -> Tensor:
-    """Best class of every point, never the ignore class (SPEC §9, §11.9: no random fill).
+    """Best class of every point, never the ignore class (docs/design.md, Benchmark outputs; Official-code defects not copied, 9: no random fill).
 
     Args:
         logits: (N, M) float point logits.

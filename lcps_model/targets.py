@@ -1,4 +1,4 @@
-"""Training targets: voxel semantic labels and BEV instance targets (SPEC §6).
+"""Training targets: voxel semantic labels and BEV instance targets (docs/design.md, Losses).
 
 Conventions shared with ``lcps_model.postprocess``:
 
@@ -151,7 +151,7 @@ def bev_instance_targets(
     sigma: float = 5.0,
     truncate: float = 3.0,
 ) -> BevTargets:
-    """Center heatmap, offset, and foreground targets (Panoptic-PolarNet style, SPEC §6).
+    """Center heatmap, offset, and foreground targets (Panoptic-PolarNet style, docs/design.md, Losses).
 
     An instance is a (frame, instance id) pair of thing points with ``instance_id > 0``. Its
     centre is the mean of its points (circular mean in phi); the heatmap is the maximum over

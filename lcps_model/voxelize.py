@@ -1,4 +1,4 @@
-"""Cylindrical voxelisation of LiDAR points and the 9 per-point input features (SPEC §5)."""
+"""Cylindrical voxelisation of LiDAR points and the 9 per-point input features (docs/design.md, Network)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""ACPA: asynchronous compensation pixel alignment (SPEC §4)."""
+"""ACPA: asynchronous compensation pixel alignment (docs/design.md, Frames and the ACPA chain)."""
 
 from __future__ import annotations
 

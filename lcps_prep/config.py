@@ -15,7 +15,7 @@ DATASETS = ("nuscenes", "semantickitti")
 DATASET_DEFAULTS: dict[str, dict[str, Any]] = {
     "nuscenes": {"version": "v1.0-mini", "image_scale": 0.4, "min_depth": 1.0},
     # KITTI: no version folder; images are 1241x376 (0.47 MP), so two at full size are still fewer pixels
-    # than six nuScenes images at 0.4; SPEC §3 keeps every point in front of the camera (depth > 0, strict).
+    # than six nuScenes images at 0.4; docs/design.md (SemanticKITTI on disk) keeps every point in front of the camera (depth > 0, strict).
     "semantickitti": {"version": "", "image_scale": 1.0, "min_depth": 0.0},
 }
 """Named presets: the per-dataset defaults ``PrepConfig.preset`` applies before the caller's overrides."""

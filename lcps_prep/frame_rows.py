@@ -104,7 +104,7 @@ def check_frame(frame: LidarFrame) -> None:
 
 
 def align_frame(frame: LidarFrame, config: PrepConfig) -> list[CameraAlignment]:
-    """ACPA for every camera of a frame (SPEC §4); a point keeps its pairs in several cameras.
+    """ACPA for every camera of a frame (docs/design.md, Frames and the ACPA chain); a point keeps its pairs in several cameras.
 
     Returns:
         One CameraAlignment per camera, in the frame's camera order.

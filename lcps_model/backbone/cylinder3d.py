@@ -1,4 +1,4 @@
-"""Cylinder3D asymmetric residual sparse 3D U-Net (official ``Asymm_3d_spconv``, SPEC §5).
+"""Cylinder3D asymmetric residual sparse 3D U-Net (official ``Asymm_3d_spconv``, docs/design.md, Network).
 
 With channels (32, 64, 128, 256, 512) and a 480 x 360 x 32 grid, the levels are
 480x360x32 (32 ch) -> 240x180x16 (64) -> 120x90x8 (128) -> 60x45x8 (256) -> 30x23x8 (512), then four

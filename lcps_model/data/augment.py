@@ -1,4 +1,4 @@
-"""Training-time augmentation that keeps the point-pixel alignment valid (SPEC §4, §6).
+"""Training-time augmentation that keeps the point-pixel alignment valid (docs/design.md, Frames and the ACPA chain; Training).
 
 Rotation about z and translation move points only; the stored pairs (point row -> pixel) stay
 true because they are looked up by row, not re-projected. A flip of the points (x -> -x or

@@ -1,4 +1,4 @@
-"""Benchmark submission files (SPEC §9): nuScenes lidarseg / panoptic, SemanticKITTI .label."""
+"""Benchmark submission files (docs/design.md, Benchmark outputs): nuScenes lidarseg / panoptic, SemanticKITTI .label."""
 
 from lcps_model.export.nuscenes import NuScenesSubmission, lidarseg_values, panoptic_values, read_lidarseg_submission, submission_meta
 from lcps_model.export.semantickitti import (

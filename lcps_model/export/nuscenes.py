@@ -1,4 +1,4 @@
-"""nuScenes lidarseg and panoptic submission folders (SPEC §9; nuScenes devkit layout).
+"""nuScenes lidarseg and panoptic submission folders (docs/design.md, Benchmark outputs; nuScenes devkit layout).
 
 Layout written under ``out`` for an eval set ``S`` (what the devkit's evaluators read)::
 
@@ -27,7 +27,7 @@ INSTANCE_LIMIT = 1000
 
 
 def submission_meta(use_camera: bool, task: str | None = "segmentation") -> dict:
-    """The ``submission.json`` content: ``{"meta": {"task", "use_camera", "use_lidar", ...}}`` (SPEC §9).
+    """The ``submission.json`` content: ``{"meta": {"task", "use_camera", "use_lidar", ...}}`` (docs/design.md, Benchmark outputs).
 
     Args:
         use_camera: whether the model reads camera images.

@@ -1,4 +1,4 @@
-"""SemanticKITTI prediction folders and label files (SPEC §3, §9; fixes SPEC §11.9's missing inverse map).
+"""SemanticKITTI prediction folders and label files (docs/design.md, SemanticKITTI on disk and Benchmark outputs; fixes official defect 9, Export fills and maps).
 
 Layout: ``out/sequences/XX/predictions/NNNNNN.label``, one little-endian uint32 per point of the scan,
 ``raw_semantic_id | instance << 16`` where the raw id is the train id sent through the manifest's

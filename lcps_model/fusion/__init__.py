@@ -1,4 +1,4 @@
-"""LiDAR-camera fusion modules (SPEC §5).
+"""LiDAR-camera fusion modules (docs/design.md, Network).
 
 Public API::
 

@@ -1,4 +1,4 @@
-"""Camera slots of a batch and the ACPA pairs that can be sampled from them (SPEC §4, §5).
+"""Camera slots of a batch and the ACPA pairs that can be sampled from them (docs/design.md, Frames and the ACPA chain; Network).
 
 A *slot* is one present camera image of one frame: the image branch runs on the S valid slots
 of a batch (``camera_valid``), in frame-major order. Each pair names its frame (through its point)

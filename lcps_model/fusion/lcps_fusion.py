@@ -1,4 +1,4 @@
-"""LiDAR-camera fusion of LCPS: image branch, ACPA pixel features, SARA, then PVP or SC (SPEC §5).
+"""LiDAR-camera fusion of LCPS: image branch, ACPA pixel features, SARA, then PVP or SC (docs/design.md, Network).
 
 Data flow for a batch (P' = pairs whose camera image is present, S = present images):
 

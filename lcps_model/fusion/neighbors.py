@@ -4,7 +4,7 @@ A cell ``(b, r, p, z)`` of a batched ``(R, P, Z)`` grid is the single int64 key
 ``((b * R + r) * P + p) * Z + z``; neighbours are found by ``searchsorted`` in the sorted keys of
 the key voxels, so a search costs O((27 V + U) log U) time and O(27 V + U) memory.
 
-Neighbourhood rules (SPEC §5, §11 defect 2): neighbours come from the same batch sample only;
+Neighbourhood rules (docs/design.md, Network and Official-code defects not copied, 2): neighbours come from the same batch sample only;
 phi wraps around (``p +- 1 mod P``); rho and z do not wrap (a neighbour outside ``[0, R)`` or
 ``[0, Z)`` is absent). When ``P < 3`` the wrapped phi offsets would name the same cell twice, so
 each distinct cell is listed once: ``dp = +1`` is absent when ``P == 2``, ``dp = +-1`` when ``P == 1``.

@@ -1,11 +1,11 @@
-"""Point-to-Voxel feature Propagation (PVP, paper §3.4, SPEC §5): local attention from LiDAR voxels
+"""Point-to-Voxel feature Propagation (PVP, paper §3.4, docs/design.md, Network): local attention from LiDAR voxels
 to the fused (camera-seen) voxels of their 3 x 3 x 3 neighbourhood.
 
 Each LiDAR voxel ``i`` (query) attends to the fused voxels ``j`` among its 27 neighbours
 (``neighbors.neighbor_table``: same sample, phi wraps, rho / z do not). Only existing
 (query, key) pairs are materialised, as a compact pair list sorted by query; the softmax runs per
 query segment (scatter ``amax`` + ``index_add``), so missing neighbours are masked out, not zero
-vectors (SPEC §11 defects 1, 2).
+vectors (docs/design.md, Official-code defects not copied, 1 and 2).
 
 Memory. The attention never builds per-key projections: per head h, with queries q_h = W_q,h x + b_q,h,
 keys W_k,h y and values W_v,h y + b_v,h of the raw fused features y,

@@ -1,4 +1,4 @@
-"""Semantic-Aware Region Alignment, SARA (paper §3.3, SPEC §5; defects 3 and 4 of SPEC §11 fixed).
+"""Semantic-Aware Region Alignment, SARA (paper §3.3, docs/design.md, Network; official defects 3 and 4 fixed).
 
 A pixel classifier Theta (M x C, no bias) is trained on the pixels that LiDAR points project to
 (L_2D, :func:`sara_pixel_loss`). Its class activation maps CAM = Theta x F select, per camera image
@@ -20,7 +20,7 @@ Choices where the paper is silent (documented here, tested in tests/lcps_model/t
   the paper's G ⊗ F with G the thresholded heatmap, and what the official code computes
   (``relu(cam - tau) + tau``). The paper's activation sigma is unspecified; the official code
   applies none, nor does this module.
-- Regions are per camera image (SPEC §5), not pooled over the batch as in the official code.
+- Regions are per camera image (docs/design.md, Network), not pooled over the batch as in the official code.
 - Gradients flow from the region features into Theta and F by default; the official code uses
   ``weight.data`` (Theta learns from L_2D only): ``detach_theta_in_cam=True`` reproduces that.
 - Class of a pair: argmax of its pixel logits over classes 1..M-1 (class 0 is the ignore class and

@@ -1,7 +1,7 @@
-"""Simple concatenation ("SC", the paper's ablation alternative to PVP, SPEC §5 / §10).
+"""Simple concatenation ("SC", the paper's ablation alternative to PVP, docs/design.md, Network and Reference numbers).
 
 Per point: the mean pixel feature over the point's camera pairs (a point seen by several cameras
-has several pairs, SPEC §11 defect 8; zeros for a point with no pair), concatenated to the point
+has several pairs, docs/design.md, Official-code defects not copied, 8; zeros for a point with no pair), concatenated to the point
 feature and mapped back by one ``nn.Linear(point_dim + pixel_dim, out_dim)``.
 """
 

@@ -1,10 +1,10 @@
-"""ACPA pixel features: bilinear sampling of image feature maps at each point-camera pair (SPEC §5).
+"""ACPA pixel features: bilinear sampling of image feature maps at each point-camera pair (docs/design.md, Network).
 
 Pixel coordinates are in ORIGINAL-image pixels (pixel centres at integers, u right, v down) and are
 normalised with the original size, ``u_n = 2 u / (W - 1) - 1``, ``v_n = 2 v / (H - 1) - 1``, then
 sampled with ``grid_sample(align_corners=True)``: pixel 0 maps to the first feature cell and pixel
 W - 1 to the last, whatever the stored image scale and the network's output stride. A horizontal
-flip (image mirrored, ``u -> W - 1 - u``, SPEC §4) maps ``u_n -> -u_n`` and so samples the mirrored
+flip (image mirrored, ``u -> W - 1 - u``, docs/design.md, Frames and the ACPA chain) maps ``u_n -> -u_n`` and so samples the mirrored
 feature map at the mirrored place.
 """
 

@@ -1,4 +1,4 @@
-"""SwiftNet-18 image branch of LCPS (SPEC §5; Orsic et al. 2019, official LCPS ``network/swiftnet.py``).
+"""SwiftNet-18 image branch of LCPS (docs/design.md, Network; Orsic et al. 2019, official LCPS ``network/swiftnet.py``).
 
 ResNet-18 encoder -> spatial pyramid pooling on ``layer4`` -> three ladder-style upsampling steps
 with lateral 1x1 skips from ``layer3``, ``layer2``, ``layer1`` and a 3x3 blend conv each. The output
@@ -11,7 +11,7 @@ layer1 ceil(h/2), layer2 ceil(h/4), layer3 ceil(h/8), layer4 ceil(h/16) (same fo
 (S, out_channels, 180, 320). :meth:`SwiftNetResNet18.output_size` computes it.
 
 As the official code, the decoder has three ladder steps and stops at ``layer1`` (the paper's
-appendix speaks of four up-sampling layers "to the input size"; SPEC §5 and the official code
+appendix speaks of four up-sampling layers "to the input size"; docs/design.md (Network, Image stream) and the official code
 give stride 2). With the defaults the branch has 11.79 M parameters, 11.18 M of them the encoder
 (torchvision's resnet18 without ``fc``).
 """
@@ -114,7 +114,7 @@ class SwiftNetResNet18(nn.Module):
     """SwiftNet-18: ResNet-18 encoder, SPP and a 3-step ladder decoder to ``layer1`` resolution.
 
     Args:
-        out_channels: width of the SPP output, every ladder step and the returned map (128, SPEC §5).
+        out_channels: width of the SPP output, every ladder step and the returned map (128, docs/design.md, Network).
         spp_channels: SPP bottleneck width (official ``spp_size`` 128); each of the
             ``len(spp_grids)`` levels gets ``spp_channels // len(spp_grids)`` channels.
         spp_grids: SPP pooling grid heights (official (8, 4, 2); widths follow the aspect ratio).

@@ -142,7 +142,7 @@ def panoptic_loss(
         targets: ``BevTargets`` of the batch (same B, R, P).
         fog_logits: optional (B, 2, R, P) float FOG logits (channel 1 = foreground).
         pixel_logits: optional (Q, M) float pixel-classifier logits at projected pixels (L_2D;
-            logits, not probabilities, SPEC §11.4).
+            logits, not probabilities, docs/design.md, Official-code defects not copied, 4).
         pixel_labels: (Q,) int64 labels of those pixels; required with ``pixel_logits``.
         config: weights and masks.
 

@@ -1,7 +1,7 @@
 """Backend selection: spconv 2.x on CUDA when ``import spconv.pytorch`` works, else pure torch.
 
 spconv is an optional extra (``pip install .[spconv]``). It is never used on CPU: its CPU build is
-wrong or broken there (SPEC §12). The import is attempted at most once per process (cached),
+wrong or broken there (docs/design.md, Sparse convolution). The import is attempted at most once per process (cached),
 because a failing spconv import can be slow.
 """
 

@@ -1,4 +1,4 @@
-"""Learning-rate schedule: the paper's single step decay, scaled to the run length (SPEC §6)."""
+"""Learning-rate schedule: the paper's single step decay, scaled to the run length (docs/design.md, Training)."""
 
 from __future__ import annotations
 

@@ -35,7 +35,7 @@ def rho_phi_cells(xyz: Tensor, grid: GridConfig) -> Tensor:
 
 
 def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg: LossConfig) -> tuple[LossTerms, NetOutput]:
-    """Run ``net`` on a labelled batch and compute every loss term (SPEC §6).
+    """Run ``net`` on a labelled batch and compute every loss term (docs/design.md, Losses).
 
     Args:
         net: LCPSNet (or its DDP wrapper); called on ``network_input(batch, model_cfg.uses_images)``

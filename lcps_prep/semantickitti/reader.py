@@ -35,7 +35,7 @@ SPLITS: dict[str, tuple[str, ...]] = {
     "val": ("08",),
     "test": tuple(f"{i:02d}" for i in range(11, 22)),
 }
-"""Official SemanticKITTI sequence splits (SPEC §3)."""
+"""Official SemanticKITTI sequence splits (docs/design.md, SemanticKITTI on disk)."""
 
 COMPENSATION_NOTE = (
     "SemanticKITTI cameras are triggered by the LiDAR as it sweeps past the front: image and scan share one "

@@ -1,4 +1,4 @@
-"""Generated datasets with exact point-to-pixel truth (SPEC §13).
+"""Generated datasets with exact point-to-pixel truth (docs/design.md, Generated dataset).
 
 nuScenes format: ``SynthConfig`` (presets "test", "demo", "full"), ``generate_nuscenes``,
 ``SynthSummary``, and the truth readers ``load_truth`` / ``load_render``.

@@ -1,6 +1,6 @@
 """generate_semantickitti: a SemanticKITTI-layout dataset from the generated street world, with truth.
 
-Layout under out_root (SPEC §3)::
+Layout under out_root (docs/design.md, SemanticKITTI on disk)::
 
     sequences/XX/velodyne/NNNNNN.bin   float32 N x 4 (x, y, z velodyne frame metres, remission 0..1)
     sequences/XX/labels/NNNNNN.label   uint32 N: raw semantic id | instance id << 16 (0 for stuff)

@@ -1,7 +1,7 @@
 """The real nuScenes rig (scene-0061 calibration, copied as constants) and the sensor timing.
 
 Calibration values are the v1.0-mini ``calibrated_sensor`` records of scene-0061 (sensor-to-ego,
-quaternions [w, x, y, z], metres, intrinsics for 1600x900). Timing facts are SPEC §13.
+quaternions [w, x, y, z], metres, intrinsics for 1600x900). Timing facts are in docs/design.md, Generated dataset.
 """
 
 from __future__ import annotations

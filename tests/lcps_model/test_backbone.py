@@ -78,6 +78,6 @@ def test_nuscenes_backbone_parameter_count():
     with torch.device("meta"):  # no memory, no init time
         net = Cylinder3D(cfg.backbone_in_dim, cfg.backbone_channels, cfg.grid.shape)
     count = sum(p.numel() for p in net.parameters())
-    print(f"Cylinder3D nuScenes backbone: {count / 1e6:.2f} M parameters (SPEC §12: 55.7 M)")
+    print(f"Cylinder3D nuScenes backbone: {count / 1e6:.2f} M parameters (docs/design.md, Network, Backbone: 55.7 M)")
     assert net.out_channels == 128
     assert 55.6e6 < count < 55.8e6

@@ -1,4 +1,4 @@
-"""The fused model in the training / evaluation pipeline: L_2D and the SPEC §6 loss weights."""
+"""The fused model in the training / evaluation pipeline: L_2D and the paper's loss weights (docs/design.md, Losses)."""
 
 import dataclasses
 import json

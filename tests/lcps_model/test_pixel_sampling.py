@@ -70,7 +70,7 @@ def test_many_images_shuffled_pairs_match_reference() -> None:
 
 
 def test_horizontal_flip_samples_the_same_features() -> None:
-    """SPEC §4: mirror the image (hence its feature map) and u -> W - 1 - u: same features."""
+    """docs/design.md, Frames and the ACPA chain: mirror the image (hence its feature map) and u -> W - 1 - u: same features."""
     gen = torch.Generator().manual_seed(2)
     # Small integers and dyadic positions (W - 1 = 64, wf - 1 = 16) keep every product and sum of
     # the bilinear blend exact, whatever order the mirrored blend adds its four terms in.

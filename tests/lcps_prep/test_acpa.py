@@ -115,6 +115,6 @@ def test_agrees_with_devkit_chain_on_real_keyframe(nuscenes_realdata: Path):
         assert np.all(pairs.point_index[np.minimum(pos, len(pairs.point_index) - 1)] == devkit_kept), channel
         np.testing.assert_allclose(pairs.uv[pos], ref_uv[devkit_kept], atol=1e-3, rtol=0, err_msg=channel)
         np.testing.assert_allclose(pairs.depth[pos], ref_depth[devkit_kept], atol=1e-6, rtol=0, err_msg=channel)
-        # The only extra points are those in the devkit's 1-pixel border margin (SPEC §4 bounds).
+        # The only extra points are those in the devkit's 1-pixel border margin (docs/design.md, Frames and the ACPA chain bounds).
         ours_mask = (ref_depth > 1.0) & (ref_uv[:, 0] >= 0) & (ref_uv[:, 0] <= w - 1) & (ref_uv[:, 1] >= 0) & (ref_uv[:, 1] <= h - 1)
         np.testing.assert_array_equal(pairs.point_index, np.flatnonzero(ours_mask), err_msg=channel)

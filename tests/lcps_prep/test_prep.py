@@ -56,7 +56,7 @@ def test_real_keyframe_points_bit_identical_and_geometry_as_used(tmp_path: Path,
         assert np.array_equal(row["intrinsics"], cam.intrinsics)
         expected = compose_cam_from_lidar(src.ego_from_lidar, src.global_from_ego, cam.global_from_ego, cam.ego_from_cam, True)
         assert np.array_equal(row["cam_from_lidar"], expected)
-        assert 3000 <= counts["pairs_per_camera"][cam.channel] <= 4900  # SPEC §4: 3,000-4,800 per camera
+        assert 3000 <= counts["pairs_per_camera"][cam.channel] <= 4900  # docs/design.md, Frames and the ACPA chain: 3,000-4,800 per camera
     al = frame.arrays("alignment")
     assert np.all((al["row"] >= 0) & (al["row"] < 360) & (al["col"] >= 0) & (al["col"] < 640))
     assert counts["pairs"] == frame.alignment.num_rows > counts["matched_points"]  # some points in two cameras

@@ -1,4 +1,4 @@
-"""The reader and ACPA on the real nuScenes v1.0-mini keyframe (scene-0061), figures of SPEC §4."""
+"""The reader and ACPA on the real nuScenes v1.0-mini keyframe (scene-0061), figures of docs/design.md, Frames and the ACPA chain."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from lcps_prep.nuscenes import CAMERAS, NuScenesReader, decode_image
 
 LIDAR_TOKEN = "9d9bf11fb0e144c8b446d54a8a00184f"
 SAMPLE_TOKEN = "ca9a282c9e77460f8360f564131a8af5"
-# SPEC §4 / §13: camera timestamp minus LiDAR timestamp (ms) and median compensated-vs-plain pixel shift.
+# docs/design.md, Frames and the ACPA chain: camera timestamp minus LiDAR timestamp (ms) and median compensated-vs-plain pixel shift.
 CAMERA_DT_MS = {"CAM_FRONT": -35.5, "CAM_FRONT_RIGHT": -27.6, "CAM_FRONT_LEFT": -43.1,
                 "CAM_BACK": -10.4, "CAM_BACK_LEFT": -0.5, "CAM_BACK_RIGHT": -20.1}
 MEDIAN_SHIFT_PX = {"CAM_FRONT": 13.6, "CAM_FRONT_LEFT": 38.5, "CAM_BACK_LEFT": 0.75}
@@ -61,7 +61,7 @@ def _shifts(frame, cam):
 def test_points_per_camera(frame):
     for cam in frame.cameras:
         pairs, _ = _shifts(frame, cam)
-        # SPEC: about 3,000-4,800; CAM_BACK has 4,822 with the no-margin bounds (devkit, 1-px margin: 4,820).
+        # docs/design.md, Frames and the ACPA chain: about 3,000-4,800; CAM_BACK has 4,822 with the no-margin bounds (devkit, 1-px margin: 4,820).
         assert 3_000 <= len(pairs.point_index) <= 4_900, (cam.channel, len(pairs.point_index))
 
 
