@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from lcps_model.sparse import Rulebook
-from lcps_model.sparse.modules import _SparseConvBase
+from lcps_model.nn.sparse import Rulebook
+from lcps_model.nn.sparse.modules import _SparseConvBase
 
 DENSE_TYPES = (nn.Conv1d, nn.Conv2d, nn.ConvTranspose2d, nn.Linear)
 

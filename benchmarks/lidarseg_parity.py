@@ -42,8 +42,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from cli.eval import app as eval_app
     from cli.predict import app as predict_app
-    from lcps_model.config import model_preset
-    from lcps_model.network import LCPSNet
+    from lcps_model.nn.config import model_preset
+    from lcps_model.nn.network import LCPSNet
     from lcps_model.train import run_preset
     from lcps_model.train.checkpoint import save_checkpoint
     from lcps_prep.config import PrepConfig

@@ -19,11 +19,11 @@ from pathlib import Path
 import torch
 from torch.utils.data import Subset
 
-from lcps_model.config import model_preset
+from lcps_model.nn.config import model_preset
 from lcps_model.data import ShardDataset, collate_frames
-from lcps_model.evaluate import evaluate_dataset
-from lcps_model.losses import LossConfig
-from lcps_model.network import LCPSNet
+from lcps_model.infer.evaluate import evaluate_dataset
+from lcps_model.train.losses import LossConfig
+from lcps_model.nn.network import LCPSNet
 from lcps_model.train.step import forward_loss
 
 

@@ -13,8 +13,8 @@ from collections import Counter
 
 import torch
 
-from lcps_model.config import ABLATION_ROWS, model_preset
-from lcps_model.network import LCPSNet
+from lcps_model.nn.config import ABLATION_ROWS, model_preset
+from lcps_model.nn.network import LCPSNet
 
 # Official ptBEVnet parameter counts (state-dict listing; BN buffers not counted). The official
 # LiDAR-only build keeps the FOG branch; the attention's packed key bias (128) is inert and not a

@@ -32,7 +32,7 @@ from typing import Callable
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from lcps_model.fusion import PVP, neighbor_offsets, neighbor_table
+from lcps_model.nn.fusion import PVP, neighbor_offsets, neighbor_table
 
 GRID = (480, 360, 32)
 FUSED_FRACTION = 0.6

@@ -16,7 +16,7 @@ import time
 import torch
 import torch.nn.functional as F
 
-from lcps_model.sparse import SparseConvTensor, SubMConv3d, backend_name
+from lcps_model.nn.sparse import SparseConvTensor, SubMConv3d, backend_name
 
 GRID = (480, 360, 32)
 

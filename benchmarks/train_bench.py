@@ -21,7 +21,7 @@ same process before and after the steps, the better kept: ``conv_counts.py``) an
 the rulebooks' pairs per kernel offset; then the step against the floor of all its conv / linear
 FLOPs. The 1-minute load average before and after the steps is printed: on a shared machine the
 ratios are only as good as the load was steady. ``--infer`` also times the product's
-inference (``lcps_model.evaluate.predict_batch``: network + panoptic grouping) per frame.
+inference (``lcps_model.infer.evaluate.predict_batch``: network + panoptic grouping) per frame.
 
 Usage: python benchmarks/train_bench.py [--presets tiny nuscenes-baseline] [--batches 1]
        [--frames random real] [--steps 1] [--warmup 1] [--device cpu] [--threads N]
@@ -45,13 +45,13 @@ from pathlib import Path
 import torch
 
 from conv_counts import ConvCounter, floor_seconds, gemm_rates, module_widths, profile_seconds
-from lcps_model.config import model_preset
+from lcps_model.nn.config import model_preset
 from lcps_model.data.collate import collate_frames
 from lcps_model.data.sample import FrameSample
-from lcps_model.evaluate import predict_batch
-from lcps_model.losses import LossConfig
-from lcps_model.network import LCPSNet
-from lcps_model.sparse.modules import _SparseConvBase
+from lcps_model.infer.evaluate import predict_batch
+from lcps_model.train.losses import LossConfig
+from lcps_model.nn.network import LCPSNet
+from lcps_model.nn.sparse.modules import _SparseConvBase
 from lcps_model.train.step import forward_loss
 
 BEAMS, AZIMUTHS = 32, 1085

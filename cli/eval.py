@@ -54,8 +54,8 @@ def shards(
 ) -> None:
     """Run a checkpoint over a shard folder, post-process, and print the per-class PQ table."""
     from lcps_model.data import ShardDataset
-    from lcps_model.evaluate import evaluate_dataset
-    from lcps_model.camera_check import check_cameras
+    from lcps_model.infer.evaluate import evaluate_dataset
+    from lcps_model.infer.camera_check import check_cameras
     from lcps_model.train.checkpoint import load_model
     from lcps_model.train.config import TrainConfig
     from lcps_model.train.distributed import resolve_device
@@ -96,10 +96,10 @@ def nuscenes(
     from tqdm import tqdm
 
     from lcps_model.data.labels import LabelMapper
-    from lcps_model.evaluate import read_panoptic_submission
-    from lcps_model.export.check import check_submission_folder
-    from lcps_model.export.commit import check_eval_set_name
-    from lcps_model.export.nuscenes import read_lidarseg_submission
+    from lcps_model.infer.evaluate import read_panoptic_submission
+    from lcps_model.infer.export.check import check_submission_folder
+    from lcps_model.infer.export.commit import check_eval_set_name
+    from lcps_model.infer.export.nuscenes import read_lidarseg_submission
     from lcps_model.metrics import PanopticEvaluator
     from lcps_model.metrics.lidarseg import LidarsegEvaluator
     from lcps_prep.nuscenes.reader import NuScenesReader
@@ -155,8 +155,8 @@ def semantickitti(
     """Evaluate SemanticKITTI prediction files against the dataset labels (learning map, 19 classes + ignore)."""
     from tqdm import tqdm
 
-    from lcps_model.export.check import check_kitti_folder
-    from lcps_model.export.semantickitti import kitti_eval_labels, learning_lut, read_kitti_label_file, split_token
+    from lcps_model.infer.export.check import check_kitti_folder
+    from lcps_model.infer.export.semantickitti import kitti_eval_labels, learning_lut, read_kitti_label_file, split_token
     from lcps_model.metrics import PanopticEvaluator
     from lcps_prep.semantickitti import SemanticKittiReader, read_labels, read_scan, sequence_name
     from schemas.classes import semantickitti_class_info

@@ -40,7 +40,7 @@ def predict(
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Predict every frame (eval mode, no augmentation), post-process, write one file per frame."""
-    from lcps_model.export.run import export_predictions
+    from lcps_model.infer.export.run import export_predictions
     from lcps_model.train.distributed import resolve_device
 
     with user_errors("lcps-predict"):

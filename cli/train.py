@@ -136,7 +136,7 @@ def build_config(shards: Path, *, preset: Optional[str] = None, config: Optional
         ValueError: both ``preset`` and ``config``, both ``epochs`` and ``max_steps``, an unknown preset
             or override, or a config that does not fit the shards.
     """
-    from lcps_model.losses import loss_preset
+    from lcps_model.train.losses import loss_preset
     from lcps_model.train import TrainConfig, apply_overrides, check_dataset, run_preset, with_dataset
     from schemas.manifest import read_manifest
 

@@ -16,9 +16,9 @@ from typing import Any
 
 import torch
 
-from lcps_model.config import ModelConfig
+from lcps_model.nn.config import ModelConfig
 from lcps_model.convert.state_dict import ConversionReport, convert_official_state_dict
-from lcps_model.network import LCPSNet
+from lcps_model.nn.network import LCPSNet
 from lcps_model.train.checkpoint import save_checkpoint
 from lcps_model.train.config import run_preset, with_dataset
 from schemas.classes import nuscenes_class_info, semantickitti_class_info

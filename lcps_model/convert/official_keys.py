@@ -10,7 +10,7 @@ tensor transform. Three kinds of transform exist:
   ``i + 1`` and its last row is the noise class; here row 0 is class 0 (ignore / noise) and row
   ``k`` class ``k``. Ours = official rows ``[C - 1, 0, 1, ..., C - 2]``;
 * ``offset_bias``: official offsets are measured from the cell's min corner, ours from its centre
-  (``lcps_model.targets``), so ours = official - 0.5 cell in both channels: the bias shifts;
+  (``lcps_model.train.targets``), so ours = official - 0.5 cell in both channels: the bias shifts;
 * ``split_qkv``: ``nn.MultiheadAttention``'s packed ``in_proj_weight`` / ``in_proj_bias`` (rows
   0-E, E-2E, 2E-3E = query, key, value) split into PVP's ``q_proj`` / ``k_proj`` / ``v_proj``. The
   key bias is dropped: it adds ``q . b_k`` to every logit of a query, which the softmax cancels

@@ -8,7 +8,7 @@ from typing import Sequence
 
 import torch
 
-from lcps_model.batch import CameraPointBatch, PointBatch
+from lcps_model.nn.inputs import CameraPointBatch, PointBatch
 from lcps_model.data.sample import FrameSample
 
 

@@ -161,7 +161,7 @@ class ShardDataset(Dataset):
         mapped = self.labels.map_semantickitti(raw)
         if mapped is None:
             return None
-        # The official evaluator keys segments by the whole uint32 label (lcps_model.export.semantickitti).
+        # The official evaluator keys segments by the whole uint32 label (lcps_model.infer.export.semantickitti).
         return mapped[0], mapped[1], raw.astype(np.int64)
 
     def _slots(self, names: list[str], where: str) -> list[int]:

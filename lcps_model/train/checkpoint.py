@@ -17,8 +17,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from lcps_model.config import ModelConfig
-from lcps_model.network import LCPSNet
+from lcps_model.nn.config import ModelConfig
+from lcps_model.nn.network import LCPSNet
 from schemas.atomic import write_bytes_atomic
 
 CHECKPOINT_FORMAT = 2

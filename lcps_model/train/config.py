@@ -17,11 +17,11 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from lcps_model.config import ModelConfig, model_preset, preset_family, preset_names
+from lcps_model.nn.config import ModelConfig, model_preset, preset_family, preset_names
 from lcps_model.config_io import apply_overrides, build_dataclass
 from lcps_model.data.augment import AugmentConfig
-from lcps_model.evaluate import PostprocessConfig
-from lcps_model.losses import LossConfig
+from lcps_model.infer.evaluate import PostprocessConfig
+from lcps_model.train.losses import LossConfig
 
 __all__ = ["TrainConfig", "apply_overrides", "check_dataset", "run_preset", "run_preset_names", "with_dataset"]
 
@@ -32,7 +32,7 @@ class TrainConfig:
     block of ``config.json`` in the run folder.
 
     Attributes:
-        model: the network (``lcps_model.config.ModelConfig``); its ``num_classes`` and
+        model: the network (``lcps_model.nn.config.ModelConfig``); its ``num_classes`` and
             ``thing_classes`` must match the shard manifest (:func:`with_dataset`).
         loss: loss weights and masks; its ``ignore_index`` must match the manifest.
         image_weights: local torchvision ``resnet18`` state-dict file for the image branch's
@@ -127,7 +127,7 @@ _SCHEDULES: dict[str, dict[str, Any]] = {
 
 
 def run_preset_names() -> tuple[str, ...]:
-    """Names accepted by :func:`run_preset` (the model presets, ``lcps_model.config.preset_names``)."""
+    """Names accepted by :func:`run_preset` (the model presets, ``lcps_model.nn.config.preset_names``)."""
     return preset_names()
 
 
@@ -135,7 +135,7 @@ def run_preset(name: str) -> TrainConfig:
     """A whole run: the model preset ``name`` with its family's schedule.
 
     Args:
-        name: a model preset (``lcps_model.config.model_preset``): "nuscenes" / "semantickitti"
+        name: a model preset (``lcps_model.nn.config.model_preset``): "nuscenes" / "semantickitti"
             (full LCPS, paper schedule: 120 epochs, batch 2, Adam 0.004 decayed x0.1 after 100/120
             of the run), any ablation row such as "nuscenes-baseline", the "-official" presets,
             or "tiny[-row]" (CPU tests and the demo: 2 epochs, no worker processes).

@@ -27,8 +27,8 @@ from tqdm import tqdm
 from lcps_model.data.collate import collate_frames
 from lcps_model.data.dataset import ShardDataset
 from lcps_model.data.sampler import FrameSampler
-from lcps_model.evaluate import evaluate_dataset
-from lcps_model.network import LCPSNet
+from lcps_model.infer.evaluate import evaluate_dataset
+from lcps_model.nn.network import LCPSNet
 from lcps_model.train.checkpoint import load_checkpoint, restore_rng_state, rng_state, save_checkpoint, unwrap
 from lcps_model.train.config import TrainConfig, check_dataset
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model

@@ -2,36 +2,16 @@
 
 from __future__ import annotations
 
-import math
 
 import torch
-from torch import Tensor, nn
+from torch import nn
 
-from lcps_model.config import GridConfig, ModelConfig
+from lcps_model.nn.polar_grid import bev_cells
+from lcps_model.nn.config import ModelConfig
 from lcps_model.data.collate import Batch, network_input
-from lcps_model.losses import LossConfig, LossTerms, panoptic_loss
-from lcps_model.network import NetOutput
-from lcps_model.targets import bev_instance_targets, voxel_labels
-
-
-def rho_phi_cells(xyz: Tensor, grid: GridConfig) -> Tensor:
-    """Continuous BEV cell coordinates of points.
-
-    Args:
-        xyz: (N, 3) float32, LiDAR frame, metres.
-        grid: the cylindrical grid.
-
-    Returns:
-        (N, 2) float32 (rho, phi) in cell units: ``(value - min) / cell_size``, clipped into
-        ``[0, R) x [0, P)`` like the voxelisation clips out-of-range points into border cells.
-    """
-    p = xyz.double()
-    rho = torch.sqrt(p[:, 0] ** 2 + p[:, 1] ** 2)
-    phi = torch.atan2(p[:, 1], p[:, 0])
-    size = grid.cell_size
-    r = ((rho - grid.rho_range[0]) / size[0]).clamp(0.0, math.nextafter(grid.shape[0], 0.0))
-    a = ((phi - grid.phi_range[0]) / size[1]).clamp(0.0, math.nextafter(grid.shape[1], 0.0))
-    return torch.stack([r, a], dim=1).float()
+from lcps_model.train.losses import LossConfig, LossTerms, panoptic_loss
+from lcps_model.nn.network import NetOutput
+from lcps_model.train.targets import bev_instance_targets, voxel_labels
 
 
 def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg: LossConfig) -> tuple[LossTerms, NetOutput]:
@@ -62,7 +42,7 @@ def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg:
     things = torch.tensor(model_cfg.thing_classes, dtype=torch.int64, device=batch.sem_labels.device)
     grid = model_cfg.grid
     targets = bev_instance_targets(
-        rho_phi_cells(batch.points.xyz, grid),
+        bev_cells(batch.points.xyz, grid),
         out.point_grid_index[:, :2],
         batch.points.batch_index,
         batch.inst_labels,

@@ -10,9 +10,9 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.eval import app
-from lcps_model.config import model_preset
+from lcps_model.nn.config import model_preset
 from lcps_model.data.testing import write_tiny_shards
-from lcps_model.network import LCPSNet
+from lcps_model.nn.network import LCPSNet
 from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.classes import nuscenes_class_info

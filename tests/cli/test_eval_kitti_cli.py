@@ -13,11 +13,11 @@ from typer.testing import CliRunner
 from cli.eval import app as eval_app
 from cli.prep import app as prep_app
 from cli.predict import app as predict_app
-from lcps_model.config import model_preset
+from lcps_model.nn.config import model_preset
 from lcps_model.data import ShardDataset
-from lcps_model.evaluate import evaluate_dataset
-from lcps_model.network import LCPSNet
-from lcps_model.predict import load_for_inference
+from lcps_model.infer.evaluate import evaluate_dataset
+from lcps_model.nn.network import LCPSNet
+from lcps_model.infer.predict import load_for_inference
 from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.classes import SEMANTICKITTI_LEARNING_MAP, semantickitti_class_info

@@ -18,9 +18,9 @@ from cli.eval import app as eval_app
 from cli.predict import app as predict_app
 from cli.prep import app as prep_app
 from cli.train import app as train_app
-from lcps_model.config import model_preset
+from lcps_model.nn.config import model_preset
 from lcps_model.data.testing import write_tiny_shards
-from lcps_model.network import LCPSNet
+from lcps_model.nn.network import LCPSNet
 from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.classes import nuscenes_class_info
@@ -296,7 +296,7 @@ def test_eval_needs_no_camera_files_and_scores_lidarseg(synth, tmp_path):
 
 
 def test_killed_predict_leaves_the_old_output_whole(synth, tmp_path, monkeypatch):
-    import lcps_model.export.run as export_run
+    import lcps_model.infer.export.run as export_run
 
     base, summary, ckpt, other = synth
     pred = tmp_path / "pred"

@@ -11,10 +11,10 @@ import torch
 from typer.testing import CliRunner
 
 from cli.predict import app
-from lcps_model.config import model_preset
+from lcps_model.nn.config import model_preset
 from lcps_model.data.testing import write_tiny_shards
-from lcps_model.network import LCPSNet
-from lcps_model.render import frame_truth
+from lcps_model.nn.network import LCPSNet
+from lcps_model.infer.render import frame_truth
 from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.reader import ShardReader

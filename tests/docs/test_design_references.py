@@ -27,6 +27,7 @@ def _sections() -> list[str]:
 
 def test_no_reference_to_an_unshipped_spec():
     hits = [f"{p.relative_to(ROOT)}:{i}" for p in _tracked("*.py", "*.md", "Makefile", "*.sh")
+            if p != Path(__file__).resolve()
             for i, line in enumerate(p.read_text().splitlines(), 1) if re.search(r"\bSPEC\b", line)]
     assert hits == [], f"SPEC references (cite docs/design.md sections instead): {hits}"
 

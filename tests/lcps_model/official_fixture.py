@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from lcps_model.config import GridConfig, ModelConfig, model_preset
+from lcps_model.nn.config import GridConfig, ModelConfig, model_preset
 
 REPO = Path(__file__).resolve().parents[2]
 FIXTURE = Path(os.environ.get("LCPS_OFFICIAL_FIXTURE", REPO.parent / "shared" / "official_lcps"))

@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 from pyquaternion import Quaternion
 
 from lcps_prep.acpa import align_camera, compose_cam_from_lidar, stored_pixel_index

@@ -1,5 +1,0 @@
-"""Sparse 3D backbones over cylindrical voxels (Cylinder3D)."""
-
-from lcps_model.backbone.cylinder3d import Cylinder3D, TrunkFeatures
-
-__all__ = ["Cylinder3D", "TrunkFeatures"]

@@ -1,0 +1,211 @@
+"""Checkpoint + shard folder -> benchmark files (and optional pictures): what `lcps-predict` runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from lcps_model.infer.export.commit import IDENTITY_NAME, check_eval_set_name, commit, file_sha256, staging_dir
+from lcps_model.infer.export.nuscenes import NuScenesSubmission
+from lcps_model.infer.export.semantickitti import KittiSubmission
+from lcps_model.infer.predict import iterate_predictions, load_for_inference, open_dataset
+from lcps_model.infer.render import BevView, render_frame
+from schemas.atomic import write_text_atomic
+from schemas.reader import ShardReader
+
+FORMATS = ("nuscenes", "semantickitti")
+
+
+@dataclass
+class ExportSummary:
+    """What an export wrote.
+
+    Attributes:
+        out: the output root.
+        format: "nuscenes" or "semantickitti".
+        eval_set: nuScenes eval set (None for SemanticKITTI).
+        frames: frames predicted and written.
+        points: points over those frames (= points of the source scans).
+        seconds: wall time of the prediction loop (model load excluded).
+        uses_camera: the model reads images.
+        pictures: PNG files written by ``render``.
+        tokens: the frames written, in order.
+        recording: the Rerun recording written by ``rrd`` (None without).
+    """
+
+    out: Path
+    format: str
+    eval_set: str | None
+    frames: int = 0
+    points: int = 0
+    seconds: float = 0.0
+    uses_camera: bool = False
+    pictures: list[Path] = field(default_factory=list)
+    tokens: list[str] = field(default_factory=list)
+    recording: Path | None = None
+
+    def format_text(self) -> str:
+        """Human-readable summary (several lines)."""
+        rate = self.frames / self.seconds if self.seconds > 0 else float("nan")
+        where = (f"{self.out}/lidarseg/{self.eval_set}, {self.out}/panoptic/{self.eval_set}, "
+                 f"{self.out}/{self.eval_set}/submission.json") if self.format == "nuscenes" else \
+            f"{self.out}/sequences/XX/predictions"
+        lines = [f"predicted {self.frames} frames, {self.points} points in {self.seconds:.1f} s ({rate:.2f} frames/s)",
+                 f"{self.format} files: {where}", f"model uses camera: {self.uses_camera}"]
+        if self.pictures:
+            lines.append(f"pictures: {len(self.pictures)} PNG in {self.pictures[0].parent}")
+        if self.recording is not None:
+            lines.append(f"Rerun recording: {self.recording} (open it with `rerun {self.recording}`)")
+        return "\n".join(lines)
+
+
+def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike, out: str | os.PathLike,
+                       fmt: str | None = None, eval_set: str | None = None, batch_size: int = 1,
+                       device: torch.device | str = "cpu", render: int = 0, workers: int = 0,
+                       view: BevView = BevView(), meta_task: str | None = "segmentation",
+                       progress: bool = True, rrd: int = 0) -> ExportSummary:
+    """Predict every frame of ``shards`` with ``checkpoint`` and write the benchmark files.
+
+    Args:
+        checkpoint: ``last.pt`` / ``best.pt`` of ``lcps-train``.
+        shards: shard folder (labelled or not).
+        out: output root (created). Files are staged in ``out/.lcps-predict-<pid>.tmp`` and moved into
+            place only when every frame is written (lcps_model.infer.export.commit): the eval set's folders
+            (SemanticKITTI: the predicted sequences' folders) are replaced as a whole, the marker file
+            (``<eval_set>/submission.json`` / ``lcps_predict.json``) last; ``lcps_predict.json`` records
+            the frames and the checkpoint (path, sha256).
+        fmt: "nuscenes" or "semantickitti"; default the manifest's dataset.
+        eval_set: nuScenes eval set folder name; default the manifest's split.
+        batch_size, workers: loader settings (the files do not depend on them).
+        device: where the model runs.
+        render: write pictures of the first ``render`` frames into ``out/render``.
+        view: top-view window of the pictures.
+        meta_task: nuScenes ``submission.json`` ``meta.task``; None leaves it out (the devkit's
+            lidarseg validator accepts only the five ``use_*`` keys).
+        progress: tqdm bar.
+        rrd: write a Rerun recording of the first ``rrd`` frames to ``out/predictions.rrd``
+            (``lcps_model.infer.rerun_predictions``; needs the ``viewer`` extra).
+
+    Raises:
+        MissingExtraError: ``rrd`` > 0 without rerun-sdk installed (checked before predicting).
+        ValueError: unknown or mismatching format, no eval set, classes that differ from the
+            checkpoint's, a frame whose prediction cannot be written.
+        FileNotFoundError / OSError: missing checkpoint or shards, unwritable output.
+    """
+    if rrd > 0:
+        from lcps_view import require_rerun
+
+        require_rerun("lcps-predict --rrd")  # fail before the model runs
+    device = torch.device(device)
+    model = load_for_inference(checkpoint, device)
+    dataset = open_dataset(model, shards)
+    manifest = dataset.manifest
+    fmt = fmt or manifest.dataset
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown format {fmt!r}; choose one of {FORMATS}.")
+    source = manifest.classes.get("label_source")
+    if fmt != source:
+        raise ValueError(f"{shards}: shards hold {source} classes, so they cannot be written as {fmt} files; "
+                         f"pass --format {source}.")
+    if model.uses_camera:
+        from lcps_model.infer.camera_check import check_cameras
+        from lcps_model.train.checkpoint import load_checkpoint
+
+        check_cameras(load_checkpoint(checkpoint), manifest, True, shards, checkpoint)
+    out = Path(out)
+    if fmt == "nuscenes":
+        eval_set = eval_set or manifest.split
+        if not eval_set:
+            raise ValueError(f"{shards}: the shards were prepped from an explicit scene list (no split in the manifest); "
+                             f"pass --eval-set NAME (e.g. val, test, mini_val).")
+        check_eval_set_name(eval_set)
+    else:
+        eval_set = None
+    stage = staging_dir(out)
+    try:
+        summary = _predict_into(stage, model, dataset, fmt, eval_set, batch_size, device, render, workers, view,
+                                meta_task, progress, shards, rrd)
+        tokens = summary.tokens
+        identity = {"format": fmt, "eval_set": eval_set, "checkpoint": str(Path(checkpoint).resolve()),
+                    "checkpoint_sha256": file_sha256(Path(checkpoint)), "shards": str(Path(shards).resolve()),
+                    "uses_camera": model.uses_camera, "frames": tokens}
+        if fmt == "nuscenes":
+            write_text_atomic(stage / eval_set / IDENTITY_NAME, json.dumps(identity, indent=2) + "\n")
+            parts = [f"panoptic/{eval_set}", f"lidarseg/{eval_set}", f"{eval_set}/{IDENTITY_NAME}"]
+            marker = f"{eval_set}/submission.json"
+        else:
+            write_text_atomic(stage / IDENTITY_NAME, json.dumps(identity, indent=2) + "\n")
+            parts = sorted({f"sequences/{t.split('_')[0]}/predictions" for t in tokens})
+            marker = IDENTITY_NAME
+        if summary.pictures:
+            parts.append("render")
+        if summary.recording is not None:
+            parts.append(summary.recording.name)
+        commit(stage, out, parts, marker)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    summary.out = out
+    summary.pictures = [out / "render" / p.name for p in summary.pictures]
+    if summary.recording is not None:
+        summary.recording = out / summary.recording.name
+    return summary
+
+
+def _predict_into(stage: Path, model, dataset, fmt: str, eval_set: str | None, batch_size: int, device: torch.device,
+                  render: int, workers: int, view: BevView, meta_task: str | None, progress: bool,
+                  shards: str | os.PathLike, rrd: int = 0) -> ExportSummary:
+    """Write every frame's files (pictures, recording) under ``stage``; the summary lists the tokens written."""
+    classes = dataset.manifest.classes
+    if fmt == "nuscenes":
+        writer = NuScenesSubmission(stage, eval_set, model.things, len(classes["names"]), model.uses_camera,
+                                    model.ignore_index, task=meta_task)
+    else:
+        writer = KittiSubmission(stage, classes)
+    summary = ExportSummary(out=stage, format=fmt, eval_set=eval_set, uses_camera=model.uses_camera)
+    reader = ShardReader(shards) if render > 0 or rrd > 0 else None
+    stack = ExitStack()
+    recording = None
+    if rrd > 0:
+        from lcps_model.infer.rerun_predictions import log_prediction
+        from lcps_view import open_recording
+
+        recording = stack.enter_context(open_recording(stage / "predictions.rrd", classes,
+                                                       purpose="lcps-predict --rrd"))
+    tic = time.perf_counter()
+    try:
+        with stack:  # the recording is finished (or its partial file removed) however the loop ends
+            for pred in iterate_predictions(model, dataset, device, batch_size=batch_size, workers=workers,
+                                            progress=progress):
+                if fmt == "nuscenes":
+                    writer.write(pred.token, pred.semantic, pred.panoptic_class, pred.instance)
+                else:
+                    writer.write(pred.token, pred.panoptic_class, pred.instance)
+                summary.frames += 1
+                summary.points += pred.num_points
+                summary.tokens.append(pred.token)
+                if reader is not None and summary.frames <= render:
+                    summary.pictures.extend(render_frame(reader.frame(pred.index), pred.panoptic_class,
+                                                         pred.instance, pred.semantic, classes, stage / "render", view))
+                if recording is not None and summary.frames <= rrd:
+                    log_prediction(recording[0], reader.frame(pred.index), pred.panoptic_class, pred.instance,
+                                   pred.semantic, classes, recording[1])
+        if recording is not None:
+            summary.recording = recording[1].path
+        if fmt == "nuscenes":
+            writer.finish()
+    finally:
+        if reader is not None:
+            reader.close()
+    summary.seconds = time.perf_counter() - tic
+    return summary
+
+
+__all__ = ["ExportSummary", "FORMATS", "export_predictions"]

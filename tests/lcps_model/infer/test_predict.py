@@ -1,0 +1,145 @@
+"""Prediction over shard folders: the lidarseg fill rule, per-frame contract, batch independence."""
+
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from lcps_model.nn.inputs import CameraPointBatch
+from lcps_model.nn.config import model_preset
+from lcps_model.data import collate_frames
+from lcps_model.data.testing import write_tiny_shards
+from lcps_model.infer.evaluate import predict_batch as eval_predict_batch
+from lcps_model.nn.network import LCPSNet
+from lcps_model.infer.predict import (
+    LoadedModel, iterate_predictions, load_for_inference, network_input, open_dataset, semantic_from_logits,
+)
+from lcps_model.train import run_preset
+from lcps_model.train.checkpoint import save_checkpoint
+from schemas.classes import nuscenes_class_info
+
+CPU = torch.device("cpu")
+
+
+def tiny_checkpoint(path, classes=None, seed=0):
+    """An untrained tiny model saved in the lcps-train checkpoint format (classes adapt the heads)."""
+    classes = classes or nuscenes_class_info()
+    cfg = dataclasses.replace(model_preset("tiny"), num_classes=len(classes["names"]),
+                              thing_classes=tuple(classes["things"]))
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        net = LCPSNet(cfg)
+    return save_checkpoint(path, {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
+                                  "train_config": run_preset("tiny").to_dict(), "classes": classes})
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pred")
+    shards = write_tiny_shards(root / "s", num_frames=3, points_per_frame=160)
+    model = load_for_inference(tiny_checkpoint(root / "m.pt"), CPU)
+    return model, open_dataset(model, shards)
+
+
+def test_fill_rule_best_non_ignore_class():
+    logits = torch.tensor([[9.0, 1.0, 3.0, 2.0],   # ignore is best: the best other class (2) wins
+                           [0.0, 5.0, 1.0, 1.0],
+                           [7.0, -1.0, -1.0, -2.0],  # tie among the others: lower id
+                           [float("inf"), 0.0, 0.0, 4.0]])
+    sem = semantic_from_logits(logits, ignore_index=0)
+    assert sem.tolist() == [2, 1, 1, 3] and sem.dtype == torch.int64
+    assert logits[0, 0] == 9.0  # input untouched
+
+
+def test_predictions_cover_every_point(setup):
+    model, ds = setup
+    preds = list(iterate_predictions(model, ds, CPU, batch_size=2, progress=False))
+    assert [p.index for p in preds] == [0, 1, 2] and [p.token for p in preds] == ds.tokens
+    for p in preds:
+        assert p.num_points == ds.num_points[p.index] == p.panoptic_class.shape[0] == p.instance.shape[0]
+        assert p.semantic.dtype == np.int64 and p.instance.dtype == np.int64
+        assert (p.semantic >= 1).all() and (p.semantic <= 16).all()
+        stuff_or_void = ~np.isin(p.panoptic_class, list(model.things))
+        assert (p.instance[stuff_or_void] == 0).all() and p.instance.max() < 1000
+        # the panoptic class agrees with the semantic answer on stuff points
+        stuff = p.semantic >= 11
+        assert np.array_equal(p.panoptic_class[stuff], p.semantic[stuff])
+
+
+def test_batch_size_does_not_change_results_and_matches_evaluation(setup):
+    model, ds = setup
+    one = list(iterate_predictions(model, ds, CPU, batch_size=1, progress=False))
+    three = list(iterate_predictions(model, ds, CPU, batch_size=3, progress=False))
+    for a, b in zip(one, three):
+        assert np.array_equal(a.semantic, b.semantic) and np.array_equal(a.instance, b.instance)
+        assert np.array_equal(a.panoptic_class, b.panoptic_class)
+    batch = collate_frames([ds[0], ds[1], ds[2]])
+    reference = eval_predict_batch(model.net, batch, model.things, model.ignore_index, model.post)
+    for p, (sem, inst) in zip(three, reference):
+        assert np.array_equal(p.panoptic_class, sem.numpy()) and np.array_equal(p.instance, inst.numpy())
+
+
+def test_subset_of_frames_and_class_mismatch(setup, tmp_path):
+    model, ds = setup
+    assert [p.index for p in iterate_predictions(model, ds, CPU, frames=[2], progress=False)] == [2]
+    kitti = write_tiny_shards(tmp_path / "k", num_frames=1, points_per_frame=50, dataset="semantickitti")
+    with pytest.raises(ValueError, match="differ from those"):
+        open_dataset(model, kitti)
+    with pytest.raises(FileNotFoundError, match="no checkpoint file"):
+        load_for_inference(tmp_path / "none.pt", CPU)
+
+
+def test_fused_model_gets_images_and_pairs(setup):
+    model, ds = setup
+    fused = LoadedModel(net=SimpleNamespace(cfg=SimpleNamespace(uses_images=True)), classes=model.classes,
+                        post=model.post, uses_camera=True, checkpoint=model.checkpoint)
+    ds.load_images = True
+    try:
+        batch = collate_frames([ds[0], ds[1]])
+    finally:
+        ds.load_images = False
+    inp = network_input(fused, batch)
+    assert isinstance(inp, CameraPointBatch) and inp.num_pairs == batch.pair_point.shape[0]
+    assert inp.images.shape[:2] == (2, 6)
+    assert network_input(model, batch) is batch.points
+    with pytest.raises(ValueError, match="has none"):
+        network_input(fused, collate_frames([ds[0]]))
+
+
+def test_export_unlabelled_shards_needs_eval_set(tmp_path):
+    from lcps_model.infer.export.run import export_predictions
+
+    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=90, labelled=False)
+    ckpt = tiny_checkpoint(tmp_path / "m.pt")
+    with pytest.raises(ValueError, match="pass --eval-set"):
+        export_predictions(ckpt, shards, tmp_path / "o", progress=False)
+    summary = export_predictions(ckpt, shards, tmp_path / "o", eval_set="test", render=1, progress=False)
+    assert (summary.frames, summary.points, summary.eval_set) == (2, 180, "test")
+    assert sorted(p.name for p in (tmp_path / "o" / "lidarseg" / "test").iterdir()) == [
+        "tok0000_lidarseg.bin", "tok0001_lidarseg.bin"]
+    assert len(list((tmp_path / "o" / "panoptic" / "test").iterdir())) == 2
+    assert (tmp_path / "o" / "test" / "submission.json").is_file() and len(summary.pictures) == 2
+    assert "predicted 2 frames, 180 points" in summary.format_text()
+
+
+def test_fused_checkpoint_predicts_with_images(tmp_path):
+    cfg = model_preset("tiny-full")
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        net = LCPSNet(cfg)
+    ckpt = save_checkpoint(tmp_path / "f.pt", {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
+                                               "train_config": run_preset("tiny").to_dict(),
+                                               "classes": nuscenes_class_info()})
+    model = load_for_inference(ckpt, CPU)
+    assert model.uses_camera
+    ds = open_dataset(model, write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=120))
+    assert ds.load_images
+    one = list(iterate_predictions(model, ds, CPU, batch_size=1, progress=False))
+    two = list(iterate_predictions(model, ds, CPU, batch_size=2, progress=False))
+    for a, b in zip(one, two):  # SARA / PVP results of a frame do not depend on its batch company
+        assert np.array_equal(a.semantic, b.semantic) and np.array_equal(a.instance, b.instance)
+        assert a.num_points == 120 and (a.semantic >= 1).all()
