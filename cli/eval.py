@@ -156,10 +156,10 @@ def semantickitti(
     from tqdm import tqdm
 
     from lcps_model.infer.export.check import check_kitti_folder
-    from lcps_model.infer.export.semantickitti import kitti_eval_labels, learning_lut, read_kitti_label_file, split_token
+    from lcps_model.infer.export.semantickitti import kitti_eval_labels, read_kitti_label_file, split_token
     from lcps_model.metrics import PanopticEvaluator
     from lcps_prep.semantickitti import SemanticKittiReader, read_labels, read_scan, sequence_name
-    from schemas.classes import semantickitti_class_info
+    from schemas.classes import semantickitti_vocabulary
 
     with user_errors("lcps-eval"):
         apply_threads(resolve_threads(threads), torch=False)
@@ -171,17 +171,17 @@ def semantickitti(
             raise FileNotFoundError(f"{reader.sequences_dir}: sequences {unlabelled} have no labels/ folder; "
                                     f"ground truth is needed (test sequences 11-21 have none).")
         identity = check_kitti_folder(predictions, [r.lidar_token for r in refs])
-        classes = semantickitti_class_info()
-        lut = learning_lut(classes)
-        evaluator = PanopticEvaluator.from_class_info(classes, min_points=min_points)
+        vocab = semantickitti_vocabulary()
+        evaluator = PanopticEvaluator.from_class_info(vocab, min_points=min_points)
         for ref in tqdm(refs, desc="eval", unit="scan", disable=not progress):
             seq, scan = split_token(ref.lidar_token)
             folder = reader.sequences_dir / seq
             num_points = len(read_scan(folder / "velodyne" / f"{scan}.bin"))
-            gt_sem, gt_inst = kitti_eval_labels(read_labels(folder / "labels" / f"{scan}.label", num_points), lut,
+            gt_sem, gt_inst = kitti_eval_labels(read_labels(folder / "labels" / f"{scan}.label", num_points), vocab,
                                                 str(folder / "labels" / f"{scan}.label"))
             pred_path = predictions / "sequences" / seq / "predictions" / f"{scan}.label"
-            sem, inst = kitti_eval_labels(read_kitti_label_file(pred_path, num_points), lut, str(pred_path))
+            sem, inst = kitti_eval_labels(read_kitti_label_file(pred_path, num_points), vocab, str(pred_path),
+                                          predictions=True)
             evaluator.update(sem, inst, gt_sem, gt_inst)
         result = evaluator.compute()
         _report(result, out, {"source": str(predictions.resolve()), "dataset_root": str(Path(root).resolve()),

@@ -15,18 +15,6 @@ from schemas.verify import open_parquet, read_parquet, read_row_group, verify_sh
 PAIRS_BINS = ("0", "1", "2", "3+")
 
 
-def _label_lookup(classes: dict[str, Any]) -> tuple[str, np.ndarray | None, int]:
-    """(points column, class lookup table or None, mask applied to the stored value before the lookup)."""
-    if "general_to_challenge" in classes:  # nuScenes: lidarseg general class -> challenge class
-        return "lidarseg", np.asarray(classes["general_to_challenge"], dtype=np.int64), -1
-    if "learning_map" in classes:  # SemanticKITTI: lower 16 bits of raw_label -> train id
-        lut = np.zeros(1 << 16, dtype=np.int64)
-        for raw, train in classes["learning_map"].items():
-            lut[int(raw)] = train
-        return "raw_label", lut, 0xFFFF
-    return "lidarseg", None, -1
-
-
 def inspect_shards(folder: str | os.PathLike, verify: bool = False, progress: bool = False) -> dict[str, Any]:
     """Statistics of a shard folder, reading only the needed columns of each shard file.
 
@@ -40,7 +28,9 @@ def inspect_shards(folder: str | os.PathLike, verify: bool = False, progress: bo
         dict with schema_version, dataset, dataset_version, counts (frames, points, pairs,
         matched_points), matched_share_per_camera (camera -> matched points / points),
         pairs_per_point (histogram over PAIRS_BINS), label_histogram (training class name ->
-        points: nuScenes challenge classes, SemanticKITTI train ids; None without labels), skipped (manifest list).
+        points: nuScenes challenge classes, SemanticKITTI train ids; None without labels),
+        unknown_labels (points whose raw label the manifest's label map does not list: counted in
+        the ignore class, schemas.vocabulary's rule; None without labels), skipped (manifest list).
     """
     folder = Path(folder)
     # Hash first: opening reads the frames parts, and a damaged one should be reported as such.
@@ -52,11 +42,13 @@ def inspect_shards(folder: str | os.PathLike, verify: bool = False, progress: bo
     m = reader.manifest
     pairs_hist = np.zeros(len(PAIRS_BINS), dtype=np.int64)
     per_camera: dict[str, int] = {c: 0 for c in m.cameras}
-    names = m.classes.get("names", [])
-    column, lut, mask = _label_lookup(m.classes)
-    label_hist = np.zeros(max(len(names), 1), dtype=np.int64)
-    labelled = lut is not None
-    points = pairs = matched = 0
+    vocab = m.vocabulary
+    names = list(vocab.names)
+    # nuScenes: lidarseg general class; SemanticKITTI: the lower 16 bits of raw_label
+    column, mask = ("lidarseg", -1) if vocab.label_source == "nuscenes" else ("raw_label", 0xFFFF)
+    label_hist = np.zeros(len(names), dtype=np.int64)
+    labelled = True
+    points = pairs = matched = unknown = 0
     for shard in m.shards:
         name = shard["name"]
         al_path = folder / "alignment" / f"{name}.parquet"
@@ -76,8 +68,9 @@ def inspect_shards(folder: str | os.PathLike, verify: bool = False, progress: bo
             matched += int((counts > 0).sum())
         seg = pts.column(column)
         if labelled and pts.num_rows and seg.null_count == 0:
-            cls = lut[seg.to_numpy().astype(np.int64) & mask]
-            label_hist += np.bincount(cls, minlength=len(label_hist))[: len(label_hist)]
+            mapped = vocab.map_raw(seg.to_numpy().astype(np.int64) & mask)  # counted here, reported below
+            unknown += mapped.unknown
+            label_hist += np.bincount(mapped.classes, minlength=len(label_hist))
         elif pts.num_rows:
             labelled = False
     share = {c: (v / points if points else 0.0) for c, v in per_camera.items()}
@@ -94,6 +87,7 @@ def inspect_shards(folder: str | os.PathLike, verify: bool = False, progress: bo
         "matched_share_per_camera": share,
         "pairs_per_point": dict(zip(PAIRS_BINS, pairs_hist.tolist())),
         "label_histogram": dict(zip(names, label_hist.tolist())) if labelled else None,
+        "unknown_labels": unknown if labelled else None,
         "skipped": list(m.skipped),
         "verify": problems,
     }
@@ -121,6 +115,7 @@ def format_inspection(report: dict[str, Any]) -> str:
     else:
         lines.append("label histogram (training classes):")
         lines += [f"  {name:<22} {k:>10} ({100.0 * k / pts:5.1f} %)" for name, k in report["label_histogram"].items()]
+        lines.append(f"unknown raw labels (not in the label map, counted as ignore): {report['unknown_labels']}")
     if report.get("verify") is not None:
         lines.append("verify: every file matches the manifest's sha256")
     lines.append(f"skipped frames: {len(report['skipped'])}")

@@ -40,7 +40,7 @@ CONFIG_RECORD = "config.json"
 class FrameReader(Protocol):
     """What run_prep needs from a dataset reader (NuScenesReader, SemanticKittiReader provide it).
 
-    Optional: ``class_info() -> dict`` (the manifest's classes) and ``manifest_extra(scenes) -> dict``
+    Optional: ``class_vocabulary() -> ClassVocabulary`` (the manifest's classes) and ``manifest_extra(scenes) -> dict``
     (dataset notes merged into the manifest's ``extra``).
     """
 

@@ -6,17 +6,18 @@ from typing import Any, Sequence
 
 from lcps_prep import __version__
 from lcps_prep.config import PrepConfig
-from schemas.classes import nuscenes_class_info
+from schemas.classes import nuscenes_vocabulary
 from schemas.manifest import Manifest
 from schemas.tables import SCHEMA_VERSION
+from schemas.vocabulary import ClassVocabulary
 
 
-def _class_info(reader: Any, dataset: str) -> dict:
-    if hasattr(reader, "class_info"):
-        return reader.class_info()
+def _class_vocabulary(reader: Any, dataset: str) -> ClassVocabulary:
+    if hasattr(reader, "class_vocabulary"):
+        return reader.class_vocabulary()
     if dataset == "nuscenes":
-        return nuscenes_class_info()
-    raise ValueError(f"no class vocabulary known for dataset {dataset!r}; give the reader a class_info() method.")
+        return nuscenes_vocabulary()
+    raise ValueError(f"no class vocabulary known for dataset {dataset!r}; give the reader a class_vocabulary() method.")
 
 
 def build_manifest(config: PrepConfig, reader: Any, scenes: Sequence[str], records: Sequence[dict], command: Sequence[str]) -> Manifest:
@@ -62,7 +63,7 @@ def build_manifest(config: PrepConfig, reader: Any, scenes: Sequence[str], recor
         image_scale=config.image_scale,
         min_depth=config.min_depth,
         cameras=cameras,
-        classes=_class_info(reader, config.dataset),
+        classes=_class_vocabulary(reader, config.dataset).to_manifest_block(),
         counts=counts,
         shards=shards,
         skipped=[s for r in records for s in r["skipped"]],

@@ -1,10 +1,13 @@
 """Class vocabularies of the supported datasets (facts from the datasets' documentation).
 
-The prep stage writes these into every shard manifest (``Manifest.classes``); the model stage reads
-them from the manifest, never from here, so a shard folder is self-describing.
+The prep stage writes these into every shard manifest (``Manifest.classes``, through
+``ClassVocabulary.to_manifest_block``); the model stage reads them from the manifest
+(``ClassVocabulary.from_manifest_block``), never from here, so a shard folder is self-describing.
 """
 
 from __future__ import annotations
+
+from schemas.vocabulary import ClassVocabulary
 
 NUSCENES_GENERAL = (
     "noise", "animal", "human.pedestrian.adult", "human.pedestrian.child",
@@ -46,7 +49,8 @@ SEMANTICKITTI_LEARNING_MAP = {
     32: 8, 255: 8, 40: 9, 60: 9, 44: 10, 48: 11, 49: 12, 50: 13, 51: 14, 70: 15,
     71: 16, 72: 17, 80: 18, 81: 19,
 }
-"""Raw SemanticKITTI semantic id (lower 16 bits of a .label) -> train id; unlisted ids -> 0."""
+"""Raw SemanticKITTI semantic id (lower 16 bits of a .label) -> train id; unlisted ids are unknown
+labels (schemas.vocabulary: mapped to the ignore class 0 and counted)."""
 
 SEMANTICKITTI_INVERSE_MAP = {
     0: 0, 1: 10, 2: 11, 3: 15, 4: 18, 5: 20, 6: 30, 7: 31, 8: 32, 9: 40, 10: 44,
@@ -55,29 +59,29 @@ SEMANTICKITTI_INVERSE_MAP = {
 """Train id -> raw semantic id written into submission .label files."""
 
 
+def nuscenes_vocabulary() -> ClassVocabulary:
+    """The nuScenes challenge vocabulary: general class (raw label) -> challenge class."""
+    return ClassVocabulary(
+        label_source="nuscenes", names=NUSCENES_CHALLENGE, ignore_index=0, things=tuple(range(1, 11)),
+        stuff=tuple(range(11, 17)), min_points=15, raw_to_class=tuple(enumerate(NUSCENES_GENERAL_TO_CHALLENGE)),
+        raw_names=NUSCENES_GENERAL,
+    )
+
+
+def semantickitti_vocabulary() -> ClassVocabulary:
+    """The SemanticKITTI vocabulary: raw semantic id -> train id (learning map) and back (inverse map)."""
+    return ClassVocabulary(
+        label_source="semantickitti", names=SEMANTICKITTI_CLASSES, ignore_index=0, things=tuple(range(1, 9)),
+        stuff=tuple(range(9, 20)), min_points=50, raw_to_class=tuple(sorted(SEMANTICKITTI_LEARNING_MAP.items())),
+        class_to_raw=tuple(sorted(SEMANTICKITTI_INVERSE_MAP.items())),
+    )
+
+
 def nuscenes_class_info() -> dict:
-    """The ``classes`` block of a nuScenes manifest (JSON-ready)."""
-    return {
-        "label_source": "nuscenes",
-        "names": list(NUSCENES_CHALLENGE),
-        "ignore_index": 0,
-        "things": list(range(1, 11)),
-        "stuff": list(range(11, 17)),
-        "general_names": list(NUSCENES_GENERAL),
-        "general_to_challenge": list(NUSCENES_GENERAL_TO_CHALLENGE),
-        "min_points": 15,
-    }
+    """The ``classes`` block of a nuScenes manifest (JSON-ready): ``nuscenes_vocabulary().to_manifest_block()``."""
+    return nuscenes_vocabulary().to_manifest_block()
 
 
 def semantickitti_class_info() -> dict:
     """The ``classes`` block of a SemanticKITTI manifest (JSON-ready; map keys as strings)."""
-    return {
-        "label_source": "semantickitti",
-        "names": list(SEMANTICKITTI_CLASSES),
-        "ignore_index": 0,
-        "things": list(range(1, 9)),
-        "stuff": list(range(9, 20)),
-        "learning_map": {str(k): v for k, v in sorted(SEMANTICKITTI_LEARNING_MAP.items())},
-        "inverse_map": {str(k): v for k, v in sorted(SEMANTICKITTI_INVERSE_MAP.items())},
-        "min_points": 50,
-    }
+    return semantickitti_vocabulary().to_manifest_block()

@@ -7,44 +7,45 @@ from typing import Any
 import numpy as np
 
 from schemas.reader import FrameData
+from schemas.vocabulary import ClassVocabulary
 
 NO_POINT = 255
 """Label-map value of a stored-image pixel that no point lands on."""
 
 
-def point_classes(frame: FrameData, classes: dict[str, Any]) -> np.ndarray:
+def point_classes(frame: FrameData, classes: dict[str, Any] | ClassVocabulary) -> np.ndarray:
     """Training class of every point of a frame, from the manifest's class block.
+
+    Raw labels the block's map does not list become the ignore class and are reported
+    (``UnknownLabelWarning``; the rule of schemas.vocabulary).
 
     Args:
         frame: a frame from ShardReader.frame.
-        classes: ``Manifest.classes`` (nuScenes: general_to_challenge; SemanticKITTI: learning_map).
+        classes: ``Manifest.classes`` or its ClassVocabulary (nuScenes: ``lidarseg`` through
+            general_to_challenge; SemanticKITTI: ``raw_label`` & 0xFFFF through learning_map).
 
     Returns:
         (N,) uint8 class per point (nuScenes challenge class 0..16, 0 = ignore).
 
     Raises:
-        ValueError: the frame has no labels, or the class block has no known mapping.
+        ValueError: the frame has no labels, or the class block is malformed.
     """
-    cols = frame.points.column_names
-    if "general_to_challenge" in classes:
-        labels = frame.points.column("lidarseg")
-        if labels.null_count:
-            raise ValueError(f"frame {frame.lidar_token}: points have no lidarseg labels (null); label maps need a labelled split.")
-        lut = np.asarray(classes["general_to_challenge"], dtype=np.uint8)
-        return lut[labels.to_numpy().astype(np.intp)]
-    if "learning_map" in classes and "raw_label" in cols:
-        labels = frame.points.column("raw_label")
-        if labels.null_count:
-            raise ValueError(f"frame {frame.lidar_token}: points have no raw_label values (null); label maps need a labelled split.")
-        semantic = labels.to_numpy().astype(np.int64) & 0xFFFF
-        lut = np.zeros(1 << 16, dtype=np.uint8)
-        for raw, train in classes["learning_map"].items():
-            lut[int(raw)] = train
-        return lut[semantic]
-    raise ValueError(f"manifest classes (label_source {classes.get('label_source')!r}) give no point-label mapping.")
+    vocab = classes if isinstance(classes, ClassVocabulary) else ClassVocabulary.from_manifest_block(classes)
+    column = "lidarseg" if vocab.label_source == "nuscenes" else "raw_label"
+    if column not in frame.points.column_names:
+        raise ValueError(f"frame {frame.lidar_token}: points have no {column!r} column; the {vocab.label_source} "
+                         f"label map needs it.")
+    labels = frame.points.column(column)
+    if labels.null_count:
+        raise ValueError(f"frame {frame.lidar_token}: points have no {column} {'labels' if column == 'lidarseg' else 'values'} "
+                         f"(null); label maps need a labelled split.")
+    raw = labels.to_numpy().astype(np.int64)
+    if column == "raw_label":
+        raw &= 0xFFFF  # lower 16 bits: the raw semantic id; the upper ones hold the instance
+    return vocab.map_raw(raw).report(f"frame {frame.lidar_token}").classes.astype(np.uint8)
 
 
-def label_maps(frame: FrameData, classes: dict[str, Any]) -> dict[str, np.ndarray]:
+def label_maps(frame: FrameData, classes: dict[str, Any] | ClassVocabulary) -> dict[str, np.ndarray]:
     """Per camera, the class of the nearest point projected onto each stored-image pixel.
 
     Built from the alignment joined to the points (``alignment.point_index`` -> points row) at the
@@ -53,7 +54,7 @@ def label_maps(frame: FrameData, classes: dict[str, Any]) -> dict[str, np.ndarra
 
     Args:
         frame: a frame from ShardReader.frame.
-        classes: ``Manifest.classes``.
+        classes: ``Manifest.classes`` or its ClassVocabulary.
 
     Returns:
         camera name -> (h_s, w_s) uint8 class map (stored image size), NO_POINT (255) where no point lands.

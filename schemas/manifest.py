@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from schemas.tables import SCHEMA_VERSION, check_schema_version
+from schemas.vocabulary import ClassVocabulary
 
 MANIFEST_NAME = "manifest.json"
 
@@ -28,7 +29,8 @@ class Manifest:
         image_scale: stored image size / original image size.
         min_depth: metres; pairs have depth > min_depth.
         cameras: camera channel names in table order.
-        classes: class vocabulary and label mapping (schemas.classes.*_class_info()).
+        classes: class vocabulary and label mapping, the JSON block of a schemas.vocabulary.ClassVocabulary
+            (``vocabulary`` decodes it).
         counts: totals: frames, points, pairs, pairs_per_camera, matched_points, matched_points_per_camera.
         shards: per shard: name, frames, points, pairs, files (table -> {bytes, sha256}).
         skipped: frames skipped under --on-error skip: lidar_token, scene_name, reason.
@@ -52,6 +54,15 @@ class Manifest:
     created_by: dict[str, Any]
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
 
+    @property
+    def vocabulary(self) -> ClassVocabulary:
+        """The typed class vocabulary of ``classes``.
+
+        Raises:
+            VocabularyError: a malformed classes block (names the key).
+        """
+        return ClassVocabulary.from_manifest_block(self.classes)
+
     def to_json(self) -> str:
         """Deterministic JSON text (sorted keys, 2-space indent, trailing newline)."""
         return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True) + "\n"
@@ -72,7 +83,7 @@ def read_manifest(folder: str | os.PathLike) -> Manifest:
     Raises:
         FileNotFoundError: no manifest (not a shard folder, or the prep run did not finish).
         SchemaVersionError: written by an incompatible schema major version.
-        ValueError: malformed manifest (names the missing keys).
+        ValueError: malformed manifest (names the missing keys; VocabularyError for the classes block).
     """
     path = Path(folder) / MANIFEST_NAME
     if not path.is_file():
@@ -94,6 +105,7 @@ def read_manifest(folder: str | os.PathLike) -> Manifest:
     if missing:
         raise ValueError(f"{path}: manifest lacks keys {missing}; re-run `lcps-prep` to rewrite it.")
     _check_types(data, path)
+    ClassVocabulary.from_manifest_block(data["classes"], where=f"{path} classes")  # fail here, naming the file
     return Manifest(**{k: v for k, v in data.items() if k in names})
 
 

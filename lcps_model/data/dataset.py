@@ -158,7 +158,7 @@ class ShardDataset(Dataset):
         if self.labels.label_source == "nuscenes":
             return self.labels.map_nuscenes(column("panoptic"), column("lidarseg"), where)
         raw = column("raw_label")
-        mapped = self.labels.map_semantickitti(raw)
+        mapped = self.labels.map_semantickitti(raw, where)
         if mapped is None:
             return None
         # The official evaluator keys segments by the whole uint32 label (lcps_model.infer.export.semantickitti).

@@ -1,7 +1,13 @@
 """Map the label columns stored in a shard to training labels (semantic class + instance id).
 
-The class vocabulary and mapping travel in the shard manifest (``Manifest.classes``), so this module
-knows nothing about a dataset beyond the manifest's ``label_source``.
+The class vocabulary and mapping travel in the shard manifest (``Manifest.classes``), decoded by
+``schemas.vocabulary.ClassVocabulary``, so this module knows nothing about a dataset beyond the
+manifest's ``label_source`` and how its label columns pack the raw id.
+
+Unknown raw labels (ids the vocabulary's map does not list) follow the one rule of
+schemas.vocabulary: ignore class, counted and reported per frame (``UnknownLabelWarning``).
+Behaviour change: a nuScenes general class outside 0..31 used to raise LabelError here; it is now
+an unknown label like any other (prep already refuses such values when it reads the dataset).
 """
 
 from __future__ import annotations
@@ -11,8 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from schemas.vocabulary import ClassVocabulary, VocabularyError
 
-class LabelError(ValueError):
+
+class LabelError(VocabularyError):
     """A manifest class block or a stored label column cannot be mapped to training labels."""
 
 
@@ -21,55 +29,44 @@ class LabelMapper:
     """Turns a frame's stored label columns into (semantic, instance) arrays.
 
     Attributes:
-        label_source: "nuscenes" or "semantickitti" (from the manifest).
-        num_classes: number of challenge / train classes including ignore (len(names)).
-        ignore_index: the ignore class (0 for both datasets).
-        things: thing class ids.
-        lut: (L,) int64 lookup from the stored class value (nuScenes general class, KITTI raw
-            semantic id) to the challenge / train class.
+        vocabulary: the manifest's class vocabulary.
     """
 
-    label_source: str
-    num_classes: int
-    ignore_index: int
-    things: tuple[int, ...]
-    lut: np.ndarray
+    vocabulary: ClassVocabulary
 
     @classmethod
-    def from_classes(cls, classes: dict[str, Any], where: str = "manifest") -> "LabelMapper":
-        """Build the mapper from a manifest ``classes`` block (see schemas.classes)."""
-        source = classes.get("label_source")
-        missing = [k for k in ("names", "ignore_index", "things") if k not in classes]
-        if missing:
-            raise LabelError(f"{where}: classes block lacks {missing}; re-run `lcps-prep` to rewrite the manifest.")
-        if source == "nuscenes":
-            g2c = classes.get("general_to_challenge")
-            if g2c is None or len(g2c) != 32:
-                raise LabelError(
-                    f"{where}: nuScenes classes need 'general_to_challenge' with 32 entries, got {g2c!r}."
-                )
-            lut = np.asarray(g2c, dtype=np.int64)
-        elif source == "semantickitti":
-            lm = classes.get("learning_map")
-            if not lm:
-                raise LabelError(f"{where}: SemanticKITTI classes need a 'learning_map', none found.")
-            # Raw semantic ids live in the lower 16 bits; unlisted ids map to ignore.
-            lut = np.full(1 << 16, int(classes["ignore_index"]), dtype=np.int64)
-            for raw, train_id in lm.items():
-                lut[int(raw)] = int(train_id)
-        else:
-            raise LabelError(
-                f"{where}: unknown label_source {source!r}; expected 'nuscenes' or 'semantickitti'."
-            )
-        num_classes = len(classes["names"])
-        if lut.max() >= num_classes or lut.min() < 0:
-            raise LabelError(f"{where}: label map values must lie in 0..{num_classes - 1}, got {lut.min()}..{lut.max()}.")
-        return cls(source, num_classes, int(classes["ignore_index"]), tuple(int(t) for t in classes["things"]), lut)
+    def from_classes(cls, classes: dict[str, Any] | ClassVocabulary, where: str = "manifest") -> "LabelMapper":
+        """Build the mapper from a manifest ``classes`` block (or its vocabulary).
 
-    def _thing_mask(self, sem: np.ndarray) -> np.ndarray:
-        is_thing = np.zeros(self.num_classes, dtype=bool)
-        is_thing[list(self.things)] = True
-        return is_thing[sem]
+        Raises:
+            LabelError: the block is malformed (the message names the key).
+        """
+        if isinstance(classes, ClassVocabulary):
+            return cls(classes)
+        try:
+            return cls(ClassVocabulary.from_manifest_block(classes, where))
+        except VocabularyError as exc:
+            raise LabelError(str(exc)) from None
+
+    @property
+    def label_source(self) -> str:
+        """"nuscenes" or "semantickitti" (from the manifest)."""
+        return self.vocabulary.label_source
+
+    @property
+    def num_classes(self) -> int:
+        """Number of challenge / train classes including ignore (len(names))."""
+        return self.vocabulary.num_classes
+
+    @property
+    def ignore_index(self) -> int:
+        """The ignore class (0 for both datasets)."""
+        return self.vocabulary.ignore_index
+
+    @property
+    def things(self) -> tuple[int, ...]:
+        """Thing class ids."""
+        return self.vocabulary.things
 
     def map_nuscenes(self, panoptic: np.ndarray | None, lidarseg: np.ndarray | None, where: str) -> tuple[np.ndarray, np.ndarray] | None:
         """nuScenes labels.
@@ -77,32 +74,28 @@ class LabelMapper:
         Args:
             panoptic: (N,) uint16 ``general*1000+instance`` or None.
             lidarseg: (N,) uint8 general class or None (used only without panoptic; no instances then).
-            where: names the frame in errors.
+            where: names the frame in warnings.
 
         Returns:
             (sem, inst) (N,) int64 each: challenge class, instance id (= the panoptic value, unique in
-            the frame; 0 for stuff and ignore points), or None when the frame has no labels.
+            the frame; 0 for stuff and ignore points, unknown general classes included), or None when
+            the frame has no labels.
         """
         if panoptic is not None:
-            general = panoptic.astype(np.int64) // 1000
-            if general.size and general.max() >= self.lut.size:
-                raise LabelError(f"{where}: panoptic general class {general.max()} outside 0..31.")
-            sem = self.lut[general]
-            inst = np.where(self._thing_mask(sem), panoptic.astype(np.int64), 0)
+            sem = self.vocabulary.map_raw(panoptic.astype(np.int64) // 1000).report(where).classes
+            inst = np.where(self.vocabulary.is_thing(sem), panoptic.astype(np.int64), 0)
             return sem, inst
         if lidarseg is not None:
-            general = lidarseg.astype(np.int64)
-            if general.size and general.max() >= self.lut.size:
-                raise LabelError(f"{where}: lidarseg general class {general.max()} outside 0..31.")
-            sem = self.lut[general]
+            sem = self.vocabulary.map_raw(lidarseg.astype(np.int64)).report(where).classes
             return sem, np.zeros_like(sem)
         return None
 
-    def map_semantickitti(self, raw_label: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+    def map_semantickitti(self, raw_label: np.ndarray | None, where: str = "frame") -> tuple[np.ndarray, np.ndarray] | None:
         """SemanticKITTI labels.
 
         Args:
             raw_label: (N,) uint32 ``semantic | instance << 16`` or None.
+            where: names the frame in warnings.
 
         Returns:
             (sem, inst) (N,) int64: train id, and for thing points ``instance * num_classes + sem``
@@ -111,6 +104,6 @@ class LabelMapper:
         if raw_label is None:
             return None
         raw = raw_label.astype(np.int64)
-        sem = self.lut[raw & 0xFFFF]
-        inst = np.where(self._thing_mask(sem), (raw >> 16) * self.num_classes + sem, 0)
+        sem = self.vocabulary.map_raw(raw & 0xFFFF).report(where).classes
+        inst = np.where(self.vocabulary.is_thing(sem), (raw >> 16) * self.num_classes + sem, 0)
         return sem, inst

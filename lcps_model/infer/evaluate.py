@@ -117,9 +117,9 @@ def evaluate_dataset(net: nn.Module, dataset, device: torch.device, post: Postpr
     # segments keyed by the whole uint32 label on both sides (lcps_model.infer.export.semantickitti).
     inverse = None
     if classes.get("label_source") == "semantickitti" and classes.get("inverse_map"):
-        from lcps_model.infer.export.semantickitti import inverse_lut
+        from schemas.vocabulary import ClassVocabulary
 
-        inverse = inverse_lut(classes).astype(np.int64)
+        inverse = ClassVocabulary.from_manifest_block(classes).inverse_table().astype(np.int64)
     things = tuple(int(t) for t in classes["things"])
     ignore = int(classes["ignore_index"])
     for batch, b, psem, pinst in iterate_predictions(net, dataset, device, things, ignore, post, batch_size,

@@ -188,7 +188,7 @@ def frame_truth(frame: FrameData, classes: dict[str, Any]) -> tuple[np.ndarray, 
     cols = frame.arrays("points")
     if mapper.label_source == "nuscenes":
         return mapper.map_nuscenes(cols.get("panoptic"), cols.get("lidarseg"), frame.lidar_token)
-    return mapper.map_semantickitti(cols.get("raw_label"))
+    return mapper.map_semantickitti(cols.get("raw_label"), frame.lidar_token)
 
 
 def write_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:

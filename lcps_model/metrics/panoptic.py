@@ -29,6 +29,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from lcps_model.metrics.panoptic_result import PanopticResult
+from schemas.vocabulary import ClassVocabulary
 
 _EPS = 1e-15
 
@@ -149,16 +150,18 @@ class PanopticEvaluator:
         self.reset()
 
     @classmethod
-    def from_class_info(cls, info: Mapping, min_points: int | None = None) -> "PanopticEvaluator":
-        """Build from a shard manifest's ``classes`` block (keys ``names``, ``ignore_index``,
-        ``things``, ``stuff``, optional ``min_points``); ``min_points`` overrides the block's."""
-        missing = [k for k in ("names", "ignore_index", "things", "stuff") if k not in info]
-        if missing:
-            raise KeyError(f"class info lacks {missing}; expected a manifest 'classes' block")
+    def from_class_info(cls, info: Mapping | ClassVocabulary, min_points: int | None = None) -> "PanopticEvaluator":
+        """Build from a shard manifest's ``classes`` block or its ClassVocabulary (names, ignore_index,
+        things, stuff, min_points); ``min_points`` overrides the block's.
+
+        Raises:
+            VocabularyError (a ValueError): a malformed block (the message names the key).
+        """
+        vocab = info if isinstance(info, ClassVocabulary) else ClassVocabulary.from_manifest_block(info)
         if min_points is None:
-            min_points = info.get("min_points", 15)
-        return cls(len(info["names"]), info["ignore_index"], things=info["things"],
-                   stuff=info["stuff"], min_points=min_points, class_names=info["names"])
+            min_points = vocab.min_points
+        return cls(vocab.num_classes, vocab.ignore_index, things=vocab.things, stuff=vocab.stuff,
+                   min_points=min_points, class_names=vocab.names)
 
     @property
     def num_classes(self) -> int:

@@ -23,7 +23,8 @@ from lcps_prep.geometry import invert_transform
 from lcps_prep.records import CameraRecord, FrameRef, LidarFrame
 from lcps_prep.semantickitti.calib import KittiCalib, read_calib
 from lcps_prep.semantickitti.files import png_size, read_labels, read_poses, read_scan, read_times
-from schemas.classes import semantickitti_class_info
+from schemas.classes import semantickitti_vocabulary
+from schemas.vocabulary import ClassVocabulary
 
 T = TypeVar("T")
 
@@ -97,9 +98,9 @@ class SemanticKittiReader:
         """Whether the sequence has a ``labels/`` folder (test sequences 11-21: no)."""
         return (self.sequences_dir / sequence / "labels").is_dir()
 
-    def class_info(self) -> dict:
-        """The manifest's class block: schemas.classes.semantickitti_class_info()."""
-        return semantickitti_class_info()
+    def class_vocabulary(self) -> ClassVocabulary:
+        """The manifest's class vocabulary: schemas.classes.semantickitti_vocabulary()."""
+        return semantickitti_vocabulary()
 
     def manifest_extra(self, scenes: Sequence[str]) -> dict:
         """Dataset notes for the manifest's ``extra``: compensation note, labelled sequences, frames."""

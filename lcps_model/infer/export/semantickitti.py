@@ -2,8 +2,9 @@
 
 Layout: ``out/sequences/XX/predictions/NNNNNN.label``, one little-endian uint32 per point of the scan,
 ``raw_semantic_id | instance << 16`` where the raw id is the train id sent through the manifest's
-``inverse_map`` (train id 1 -> raw 10 "car", ...). The evaluation side reads the same files back
-and maps raw ids to train ids with the ``learning_map``, as the semantic-kitti-api does.
+``inverse_map`` (train id 1 -> raw 10 "car", ...; ``ClassVocabulary.inverse_table``). The evaluation
+side reads the same files back and maps raw ids to train ids with the ``learning_map``
+(``ClassVocabulary.map_raw``), as the semantic-kitti-api does.
 
 Segments are keyed as the official ``evaluate_panoptic.py`` keys them ("ensure that instance ids
 are really unique"): the instance id of a point is its **whole uint32 label**, so a segment is
@@ -21,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from schemas.atomic import write_bytes_atomic
+from schemas.vocabulary import ClassVocabulary
 
-_UNMAPPED = -1
 _RAW_IDS = 1 << 16
 
 
@@ -39,38 +40,13 @@ def split_token(token: str) -> tuple[str, str]:
     return seq, scan
 
 
-def inverse_lut(classes: dict[str, Any]) -> np.ndarray:
-    """(M,) uint32 raw semantic id of every train id, from the manifest's ``inverse_map``.
-
-    Raises:
-        ValueError: the class block has no inverse map, or it misses a train id.
-    """
-    inverse = classes.get("inverse_map")
-    names = classes.get("names", [])
-    if not inverse:
-        raise ValueError(f"manifest classes (label_source {classes.get('label_source')!r}) have no 'inverse_map'; "
-                         f"SemanticKITTI export needs shards written by `lcps-prep semantickitti`.")
-    missing = [i for i in range(len(names)) if str(i) not in inverse]
-    if missing:
-        raise ValueError(f"manifest inverse_map lacks train ids {missing}; re-run `lcps-prep semantickitti`.")
-    return np.asarray([int(inverse[str(i)]) for i in range(len(names))], dtype=np.uint32)
-
-
-def learning_lut(classes: dict[str, Any]) -> np.ndarray:
-    """(65536,) int64 train id of every raw semantic id; -1 for ids the learning map does not list."""
-    lut = np.full(_RAW_IDS, _UNMAPPED, dtype=np.int64)
-    for raw, train in classes["learning_map"].items():
-        lut[int(raw)] = int(train)
-    return lut
-
-
 def kitti_label_values(panoptic_class: np.ndarray, instance: np.ndarray, inverse: np.ndarray, where: str = "") -> np.ndarray:
     """``.label`` content of one frame.
 
     Args:
         panoptic_class: (N,) integer train id per point after post-processing (0 = void / unlabeled).
         instance: (N,) integer instance id, 0..65535 (0 for stuff and void).
-        inverse: ``inverse_lut(classes)``.
+        inverse: (M,) uint32 raw id of every train id, ``ClassVocabulary.inverse_table()``.
         where: names the frame in errors.
 
     Returns:
@@ -112,29 +88,36 @@ def read_kitti_label_file(path: str | os.PathLike, num_points: int) -> np.ndarra
     return np.fromfile(path, dtype="<u4").astype(np.uint32, copy=False)
 
 
-def kitti_eval_labels(label: np.ndarray, lut: np.ndarray, where: str = "") -> tuple[np.ndarray, np.ndarray]:
+def kitti_eval_labels(label: np.ndarray, vocabulary: ClassVocabulary, where: str = "",
+                      predictions: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Evaluation labels of a ``.label`` array, as the semantic-kitti-api reads them.
+
+    Raw semantic ids the learning map does not list follow the unknown-label rule of
+    schemas.vocabulary (ignore class, reported with an ``UnknownLabelWarning``). Prediction files
+    are held to more: they are written through the inverse map, so an unlisted id means the file
+    holds something else (e.g. train ids) and is refused. Behaviour change: ground-truth files with
+    unlisted ids used to be refused too; they now score with those points ignored, and reported.
 
     Args:
         label: (N,) uint32 ``raw | instance << 16``.
-        lut: ``learning_lut(classes)``.
-        where: names the file in errors.
+        vocabulary: the SemanticKITTI class vocabulary (its learning map).
+        where: names the file in warnings and errors.
+        predictions: the file is a prediction (refuse unlisted raw ids) rather than ground truth.
 
     Returns:
         (train id (N,) int64, instance key (N,) int64 = the whole uint32 label, as the official
         evaluator uses it: raw semantic id and instance bits together).
 
     Raises:
-        ValueError: a raw semantic id the learning map does not list (e.g. train ids written
-            without the inverse map).
+        ValueError: ``predictions`` and a raw semantic id the learning map does not list (e.g. train
+            ids written without the inverse map).
     """
     raw = np.asarray(label).astype(np.int64)
-    sem = lut[raw & 0xFFFF]
-    if (sem == _UNMAPPED).any():
-        bad = np.unique(raw[sem == _UNMAPPED] & 0xFFFF)[:8].tolist()
-        raise ValueError(f"{where}: raw semantic ids {bad} are not SemanticKITTI labels (learning_map); predictions "
-                         f"must hold raw ids (train id -> inverse_map), e.g. 10 for car, not 1.")
-    return sem, raw
+    mapped = vocabulary.map_raw(raw & 0xFFFF)
+    if predictions:
+        mapped.refuse(where, hint="These are not SemanticKITTI labels (learning_map): predictions must hold raw ids "
+                                  "(train id -> inverse_map), e.g. 10 for car, not 1.")
+    return mapped.report(where).classes, raw
 
 
 class KittiSubmission:
@@ -142,12 +125,16 @@ class KittiSubmission:
 
     Args:
         out: prediction root.
-        classes: the manifest's class block (its ``inverse_map``).
+        classes: the manifest's class block or its ClassVocabulary (the inverse map).
+
+    Raises:
+        ValueError: the classes have no inverse map (not SemanticKITTI shards).
     """
 
-    def __init__(self, out: str | os.PathLike, classes: dict[str, Any]) -> None:
+    def __init__(self, out: str | os.PathLike, classes: dict[str, Any] | ClassVocabulary) -> None:
         self.out = Path(out)
-        self.inverse = inverse_lut(classes)
+        vocab = classes if isinstance(classes, ClassVocabulary) else ClassVocabulary.from_manifest_block(classes)
+        self.inverse = vocab.inverse_table()
         self.frames = 0
 
     def path(self, token: str) -> Path:
@@ -163,5 +150,4 @@ class KittiSubmission:
         return path
 
 
-__all__ = ["KittiSubmission", "inverse_lut", "kitti_eval_labels", "kitti_label_values", "learning_lut",
-           "read_kitti_label_file", "split_token"]
+__all__ = ["KittiSubmission", "kitti_eval_labels", "kitti_label_values", "read_kitti_label_file", "split_token"]

@@ -11,6 +11,7 @@ from lcps_model.data.dataset import ShardDataset
 from lcps_model.data.labels import LabelError, LabelMapper
 from lcps_model.data.testing import write_tiny_shards
 from schemas.classes import nuscenes_class_info, semantickitti_class_info
+from schemas.vocabulary import UnknownLabelWarning
 
 
 def test_nuscenes_labels_hand_computed():
@@ -33,7 +34,8 @@ def test_nuscenes_lidarseg_fallback_has_no_instances():
 def test_semantickitti_labels_hand_computed():
     mapper = LabelMapper.from_classes(semantickitti_class_info())
     raw = np.array([10 | (5 << 16), 30 | (5 << 16), 40, 1, 252 | (2 << 16), 999], dtype=np.uint32)
-    sem, inst = mapper.map_semantickitti(raw)
+    with pytest.warns(UnknownLabelWarning, match=r"1 point\(s\) carry raw labels \[999\]"):  # 999: not in the learning map
+        sem, inst = mapper.map_semantickitti(raw)
     assert sem.tolist() == [1, 6, 9, 0, 1, 0]
     # car 5 and person 5 share the raw instance id but not the training instance id
     assert inst.tolist() == [5 * 20 + 1, 5 * 20 + 6, 0, 0, 2 * 20 + 1, 0]

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from lcps_model.infer.export import (
-    KittiSubmission, NuScenesSubmission, inverse_lut, kitti_eval_labels, kitti_label_values, learning_lut,
+    KittiSubmission, NuScenesSubmission, kitti_eval_labels, kitti_label_values,
     lidarseg_values, panoptic_values, read_kitti_label_file, read_lidarseg_submission, split_token, submission_meta,
 )
 from lcps_model.infer.evaluate import read_panoptic_submission
-from schemas.classes import SEMANTICKITTI_LEARNING_MAP, nuscenes_class_info, semantickitti_class_info
+from schemas.classes import SEMANTICKITTI_LEARNING_MAP, nuscenes_vocabulary, semantickitti_class_info, semantickitti_vocabulary
 
 THINGS = tuple(range(1, 11))
 
@@ -64,13 +64,12 @@ def test_submission_meta_without_task_matches_lidarseg_validator_keys():
 
 
 def test_kitti_inverse_round_trip_every_raw_class():
-    classes = semantickitti_class_info()
-    inverse, lut = inverse_lut(classes), learning_lut(classes)
+    vocab = semantickitti_vocabulary()
     raw = np.array(sorted(SEMANTICKITTI_LEARNING_MAP), dtype=np.uint32)
-    train = lut[raw]
-    back = inverse[train]
+    train = vocab.map_raw(raw).classes
+    back = vocab.inverse(train)
     # raw -> train -> raw -> train is the identity on train ids; multi-raw classes land on the canonical id
-    assert np.array_equal(lut[back], train)
+    assert np.array_equal(vocab.map_raw(back).classes, train)
     canonical = {1: 10, 4: 18, 5: 20, 6: 30, 7: 31, 8: 32, 9: 40}
     for r, t, b in zip(raw.tolist(), train.tolist(), back.tolist()):
         if t == 0:
@@ -90,10 +89,10 @@ def test_kitti_label_values_and_file_round_trip(tmp_path):
     values = read_kitti_label_file(path, 4)
     assert values.dtype == np.uint32
     assert values.tolist() == [10 | 3 << 16, 40, 30 | (70000 - 65536) << 16, 0]
-    sem, inst = kitti_eval_labels(values, learning_lut(classes))
+    sem, inst = kitti_eval_labels(values, semantickitti_vocabulary(), predictions=True)
     assert sem.tolist() == [1, 9, 6, 0] and inst.tolist() == values.astype(np.int64).tolist()  # the whole label (official key)
     with pytest.raises(ValueError, match="0..65535"):
-        kitti_label_values(np.array([1]), np.array([65536]), inverse_lut(classes))
+        kitti_label_values(np.array([1]), np.array([65536]), semantickitti_vocabulary().inverse_table())
 
 
 def test_kitti_label_file_errors(tmp_path):
@@ -108,7 +107,7 @@ def test_kitti_label_file_errors(tmp_path):
         read_kitti_label_file(path, 5)
     # train ids written without the inverse map are caught (2 "bicycle" is not a raw id)
     with pytest.raises(ValueError, match="not SemanticKITTI labels"):
-        kitti_eval_labels(np.array([2, 10], dtype=np.uint32), learning_lut(semantickitti_class_info()), "f")
+        kitti_eval_labels(np.array([2, 10], dtype=np.uint32), semantickitti_vocabulary(), "f", predictions=True)
 
 
 def test_kitti_tokens_and_missing_inverse_map():
@@ -116,4 +115,4 @@ def test_kitti_tokens_and_missing_inverse_map():
     with pytest.raises(ValueError, match="SS_NNNNNN"):
         split_token("tok0001")
     with pytest.raises(ValueError, match="inverse_map"):
-        inverse_lut(nuscenes_class_info())
+        nuscenes_vocabulary().inverse_table()

@@ -15,12 +15,12 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.eval import app as eval_app
-from lcps_model.infer.export.semantickitti import inverse_lut, kitti_eval_labels, learning_lut
+from lcps_model.infer.export.semantickitti import kitti_eval_labels
 from lcps_model.metrics import PanopticEvaluator
-from schemas.classes import semantickitti_class_info
+from schemas.classes import semantickitti_class_info, semantickitti_vocabulary
 
 CLASSES = semantickitti_class_info()
-LUT = learning_lut(CLASSES)
+VOCAB = semantickitti_vocabulary()
 
 
 def _label(raw: int, inst: int, n: int) -> np.ndarray:
@@ -29,8 +29,8 @@ def _label(raw: int, inst: int, n: int) -> np.ndarray:
 
 def _score(pred: np.ndarray, gt: np.ndarray, min_points: int = 1) -> dict:
     ev = PanopticEvaluator.from_class_info(CLASSES, min_points=min_points)
-    ps, pi = kitti_eval_labels(pred, LUT, "pred")
-    gs, gi = kitti_eval_labels(gt, LUT, "gt")
+    ps, pi = kitti_eval_labels(pred, VOCAB, "pred", predictions=True)
+    gs, gi = kitti_eval_labels(gt, VOCAB, "gt")
     ev.update(ps, pi, gs, gi)
     return ev.compute().per_class
 
@@ -75,7 +75,7 @@ def test_unlabeled_points_are_ignored_whatever_predicted():
 
 def _official_reference(pred: np.ndarray, gt: np.ndarray, min_points: int) -> dict[int, tuple[float, float, float]]:
     """Per train class (PQ, SQ, RQ) by the official rule, written independently with dicts."""
-    ps, gs = LUT[pred & 0xFFFF], LUT[gt & 0xFFFF]
+    ps, gs = VOCAB.map_raw(pred & 0xFFFF).classes, VOCAB.map_raw(gt & 0xFFFF).classes
     keep = gs != 0
     ps, gs, pk, gk = ps[keep], gs[keep], pred[keep].astype(np.int64), gt[keep].astype(np.int64)
     out = {}
@@ -112,8 +112,8 @@ def test_real_scan_perfect_prediction_through_the_inverse_map(realdata: Path, tm
         pytest.skip(f"SemanticKITTI real scan not found at {label_file}")
     gt = np.fromfile(label_file, dtype=np.uint32)
     # What lcps-predict writes for a perfect model: train id -> inverse map, instance bits kept.
-    train = LUT[gt & 0xFFFF]
-    pred = inverse_lut(CLASSES)[train] | (gt & np.uint32(0xFFFF0000))
+    train = VOCAB.map_raw(gt & 0xFFFF).classes
+    pred = VOCAB.inverse_table()[train] | (gt & np.uint32(0xFFFF0000))
     folder = tmp_path / "sequences" / "00" / "predictions"
     folder.mkdir(parents=True)
     pred.astype("<u4").tofile(folder / "000000.label")
