@@ -11,6 +11,7 @@ from schemas.tables import (
     SchemaVersionError,
 )
 from schemas.manifest import Manifest, read_manifest, write_manifest, MANIFEST_NAME
+from schemas.vocabulary import ClassVocabulary, UnknownLabelWarning, VocabularyError
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -25,4 +26,7 @@ __all__ = [
     "read_manifest",
     "write_manifest",
     "MANIFEST_NAME",
+    "ClassVocabulary",
+    "UnknownLabelWarning",
+    "VocabularyError",
 ]

@@ -110,7 +110,7 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
     fmt = fmt or manifest.dataset
     if fmt not in FORMATS:
         raise ValueError(f"unknown format {fmt!r}; choose one of {FORMATS}.")
-    source = manifest.classes.get("label_source")
+    source = manifest.vocabulary.label_source
     if fmt != source:
         raise ValueError(f"{shards}: shards hold {source} classes, so they cannot be written as {fmt} files; "
                          f"pass --format {source}.")
@@ -164,11 +164,12 @@ def _predict_into(stage: Path, model, dataset, fmt: str, eval_set: str | None, b
                   shards: str | os.PathLike, rrd: int = 0) -> ExportSummary:
     """Write every frame's files (pictures, recording) under ``stage``; the summary lists the tokens written."""
     classes = dataset.manifest.classes
+    vocab = dataset.manifest.vocabulary
     if fmt == "nuscenes":
-        writer = NuScenesSubmission(stage, eval_set, model.things, len(classes["names"]), model.uses_camera,
+        writer = NuScenesSubmission(stage, eval_set, model.things, vocab.num_classes, model.uses_camera,
                                     model.ignore_index, task=meta_task)
     else:
-        writer = KittiSubmission(stage, classes)
+        writer = KittiSubmission(stage, vocab)
     summary = ExportSummary(out=stage, format=fmt, eval_set=eval_set, uses_camera=model.uses_camera)
     reader = ShardReader(shards) if render > 0 or rrd > 0 else None
     stack = ExitStack()
