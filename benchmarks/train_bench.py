@@ -1,7 +1,7 @@
 """Training step time, peak memory and distance to the GEMM floor of LCPSNet (prints figures).
 
-A step is the product's own: ``lcps_model.train.step.forward_loss`` (network, targets, every loss
-term of the preset) then zero_grad, backward and an Adam step, as in ``train()``. Frames:
+A step is the product's own: ``lcps_model.train.step.train_step``, the step ``train()`` takes (network,
+targets, every loss term of the preset, zero_grad, backward and an Adam step). Frames:
 
 - ``random``: a LiDAR-like frame of 32 beams x 1085 azimuths = 34,720 points (the nuScenes LIDAR_TOP
   layout): beams from +10.67 to -30.67 degrees hit a ground plane 1.8 m below the sensor or a random
@@ -21,7 +21,7 @@ same process before and after the steps, the better kept: ``conv_counts.py``) an
 the rulebooks' pairs per kernel offset; then the step against the floor of all its conv / linear
 FLOPs. The 1-minute load average before and after the steps is printed: on a shared machine the
 ratios are only as good as the load was steady. ``--infer`` also times the product's
-inference (``lcps_model.infer.evaluate.predict_batch``: network + panoptic grouping) per frame.
+inference (``lcps_model.infer.predictor.Predictor.predict_batch``: network + panoptic grouping) per frame.
 
 Usage: python benchmarks/train_bench.py [--presets tiny nuscenes-baseline] [--batches 1]
        [--frames random real] [--steps 1] [--warmup 1] [--device cpu] [--threads N]
@@ -48,11 +48,11 @@ from conv_counts import ConvCounter, floor_seconds, gemm_rates, module_widths, p
 from lcps_model.nn.config import model_preset
 from lcps_model.data.collate import collate_frames
 from lcps_model.data.sample import FrameSample
-from lcps_model.infer.evaluate import predict_batch
+from lcps_model.infer.predictor import Predictor
 from lcps_model.train.losses import LossConfig
 from lcps_model.nn.network import LCPSNet
 from lcps_model.nn.sparse.modules import _SparseConvBase
-from lcps_model.train.step import forward_loss
+from lcps_model.train.step import train_step
 
 BEAMS, AZIMUTHS = 32, 1085
 CAMERAS, IMAGE_HW, CAMERA_WH = 6, (360, 640), (1600, 900)
@@ -152,11 +152,8 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
         if cuda:
             torch.cuda.synchronize()
 
-    def step() -> int:  # as the loop in lcps_model.train.loop.train()
-        terms, out = forward_loss(net, batch, cfg, loss_cfg)
-        opt.zero_grad(set_to_none=True)
-        terms.total.backward()
-        opt.step()
+    def step() -> int:  # the step of lcps_model.train.loop.train()
+        _, out = train_step(net, opt, batch, cfg, loss_cfg)
         return int(out.voxel_logits.shape[0])
 
     # The centre head (the official BEV U-Net) is dense 2-D work over R x P: its forward is timed
@@ -219,12 +216,13 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
     if infer:  # one frame at a time, as the paper's FPS
         net.eval()
         single = collate_frames(samples[:1]).to(dev)
-        predict_batch(net, single, cfg.thing_classes, loss_cfg.ignore_index)  # warm-up
+        predictor = Predictor(net=net, classes={"things": list(cfg.thing_classes), "ignore_index": loss_cfg.ignore_index})
+        predictor.predict_batch(single)  # warm-up
         sync()
         start = time.perf_counter()
         reps = infer_reps
         for _ in range(reps):
-            predict_batch(net, single, cfg.thing_classes, loss_cfg.ignore_index)
+            predictor.predict_batch(single)
         sync()
         result["infer_s_per_frame"] = round((time.perf_counter() - start) / reps, 4)
     return result

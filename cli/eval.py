@@ -53,24 +53,16 @@ def shards(
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Run a checkpoint over a shard folder, post-process, and print the per-class PQ table."""
-    from lcps_model.data import ShardDataset
-    from lcps_model.infer.evaluate import evaluate_dataset
-    from lcps_model.infer.camera_check import check_cameras
-    from lcps_model.train.checkpoint import load_model
-    from lcps_model.train.config import TrainConfig
+    from lcps_model.infer.evaluate import evaluate_predictions
+    from lcps_model.infer.predictor import Predictor
     from lcps_model.train.distributed import resolve_device
 
     with user_errors("lcps-eval"):
         apply_threads(resolve_threads(threads, workers))
         dev = resolve_device(device)
-        net, state = load_model(checkpoint, dev)
-        dataset = ShardDataset(folder, load_images=net.cfg.uses_images)
-        if dataset.manifest.classes["names"] != state["classes"]["names"]:
-            raise ValueError(f"{folder}: class names differ from those {checkpoint} was trained on "
-                             f"({len(state['classes']['names'])} classes).")
-        check_cameras(state, dataset.manifest, net.cfg.uses_images, folder, checkpoint)
-        post = TrainConfig.from_dict(state["train_config"]).postprocess
-        result = evaluate_dataset(net, dataset, dev, post, batch_size, workers, max_frames, progress)
+        predictor = Predictor.from_checkpoint(checkpoint, dev)
+        dataset = predictor.open_dataset(folder)
+        result = evaluate_predictions(predictor, dataset, dev, batch_size, workers, max_frames, progress)
         _report(result, out, {"source": "shards", "shards": str(folder.resolve()), "checkpoint": str(checkpoint.resolve()),
                               "split": dataset.manifest.split, "frames": result.num_frames,
                               "split_partial": dataset.manifest.extra.get("split_partial")})

@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Sequence
 
 from schemas.manifest import Manifest
 
 
-def check_cameras(state: dict[str, Any], manifest: Manifest, uses_images: bool, folder: Path | str,
+def check_cameras(trained_cameras: Sequence[str] | None, manifest: Manifest, uses_images: bool, folder: Path | str,
                   checkpoint: Path | str) -> None:
     """Refuse shards without the checkpoint's cameras.
 
     Args:
-        state: the checkpoint dict (``cameras``: the training shards' cameras, when recorded).
+        trained_cameras: the training shards' cameras (the checkpoint's ``cameras``), or None when not recorded.
         manifest: the evaluated shards' manifest.
         uses_images: the model reads images (a LiDAR-only model is never refused).
         folder, checkpoint: named in the message.
@@ -23,7 +23,7 @@ def check_cameras(state: dict[str, Any], manifest: Manifest, uses_images: bool, 
     """
     if not uses_images:
         return
-    trained = list(state.get("cameras") or [])
+    trained = list(trained_cameras or [])
     missing = [c for c in trained if c not in manifest.cameras]
     if missing:
         raise ValueError(f"{folder}: lacks camera(s) {missing} that the fusion checkpoint {checkpoint} was trained "

@@ -7,6 +7,7 @@ at ``index + offset`` in the same index frame as the centre cells (see ``lcps_mo
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -16,6 +17,24 @@ from lcps_model.infer.postprocess_official import official_frame_from_output
 from lcps_model.nn.polar_grid import wrap_phi
 
 _GROUP_CHUNK = 65536
+
+
+@dataclass(frozen=True)
+class PostprocessConfig:
+    """Panoptic grouping (docs/design.md, Post-processing).
+
+    Attributes:
+        threshold: centre heatmap threshold (exclusive).
+        kernel: NMS window in cells (circular in phi).
+        top_k: at most this many centres per frame.
+        fog_threshold: with a FOG head, BEV cells whose foreground softmax probability exceeds this
+            are foreground (0.5: the official argmax).
+    """
+
+    threshold: float = 0.1
+    kernel: int = 5
+    top_k: int = 100
+    fog_threshold: float = 0.5
 
 
 def fog_foreground(fog_logits: Tensor, threshold: float = 0.5) -> Tensor:
@@ -193,7 +212,7 @@ def panoptic_from_predictions(
 
 
 def frame_panoptic(out, b: int, rows: slice, sem_point: Tensor, thing_classes: Sequence[int], void_class: int,
-                   post, official: bool = False) -> tuple[Tensor, Tensor]:
+                   post: PostprocessConfig, official: bool = False) -> tuple[Tensor, Tensor]:
     """Panoptic labels of frame ``b`` of a batch's network output, by the model's post-processing.
 
     Args:

@@ -20,7 +20,7 @@ from typing import Any
 from lcps_model.nn.config import ModelConfig, model_preset, preset_family, preset_names
 from lcps_model.config_io import apply_overrides, build_dataclass
 from lcps_model.data.augment import AugmentConfig
-from lcps_model.infer.evaluate import PostprocessConfig
+from lcps_model.infer.postprocess import PostprocessConfig
 from lcps_model.train.losses import LossConfig
 
 __all__ = ["TrainConfig", "apply_overrides", "check_dataset", "run_preset", "run_preset_names", "with_dataset"]

@@ -34,7 +34,7 @@ from lcps_model.train.config import TrainConfig, check_dataset
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
 from lcps_model.train.run_folder import append_metrics, check_resume_shards, prepare_fresh_run, truncate_metrics
 from lcps_model.train.schedule import step_decay
-from lcps_model.train.step import forward_loss
+from lcps_model.train.step import NonFiniteLoss, train_step
 from lcps_model.train.tensorboard import TensorBoardLog
 from lcps_model.train.warm_start import warm_start_from_file
 from schemas.atomic import remove_stale_temporaries, write_text_atomic
@@ -219,17 +219,14 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
         for batch in loader:
             result.seen_tokens.extend(batch.tokens)
             batch = batch.to(ctx.device, non_blocking=True)
-            terms, _ = forward_loss(net, batch, model_cfg, loss_cfg)
-            if all_reduce_max(0.0 if bool(torch.isfinite(terms.total)) else 1.0, ctx) > 0:
+            try:
+                terms, _ = train_step(net, optimizer, batch, model_cfg, loss_cfg, cfg.grad_clip,
+                                      lambda ok: all_reduce_max(0.0 if ok else 1.0, ctx) == 0)
+            except NonFiniteLoss as err:
                 raise NonFiniteLossError(
                     f"step {step + 1} (epoch {epoch}): loss is not finite on at least one rank; terms on rank "
-                    f"{ctx.rank}: {terms.as_dict()}. Lower the learning rate (--lr), set grad_clip "
-                    f"(--set grad_clip=10), or check the shards for bad points; last.pt holds the last good state.")
-            optimizer.zero_grad(set_to_none=True)
-            terms.total.backward()
-            if cfg.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
-            optimizer.step()
+                    f"{ctx.rank}: {err.terms}. Lower the learning rate (--lr), set grad_clip "
+                    f"(--set grad_clip=10), or check the shards for bad points; last.pt holds the last good state.") from None
             scheduler.step()
             step += 1
             step_in_epoch += 1

@@ -1,6 +1,9 @@
-"""One forward pass with its training targets and loss terms (shared by training and overfit runs)."""
+"""One training step: the forward pass with its targets and loss terms, then the optimiser step
+(``train()`` runs it for every batch; ``benchmarks/train_bench.py`` times it)."""
 
 from __future__ import annotations
+
+from typing import Callable
 
 
 import torch
@@ -53,4 +56,39 @@ def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg:
     pixel_labels = None if out.pair_logits is None else batch.sem_labels[out.pair_point]
     terms = panoptic_loss(out.voxel_logits, sem_voxel, out.center, out.offset, targets, fog_logits=out.fog,
                           pixel_logits=out.pair_logits, pixel_labels=pixel_labels, config=loss_cfg)
+    return terms, out
+
+
+class NonFiniteLoss(RuntimeError):
+    """The step's loss is NaN or infinite (on this or, under DDP, another rank); ``terms`` holds this rank's terms."""
+
+    def __init__(self, terms: dict[str, float]) -> None:
+        super().__init__(f"loss is not finite; terms {terms}")
+        self.terms = terms
+
+
+def train_step(net: nn.Module, optimizer: torch.optim.Optimizer, batch: Batch, model_cfg: ModelConfig,
+               loss_cfg: LossConfig, grad_clip: float | None = None,
+               all_finite: Callable[[bool], bool] = lambda ok: ok) -> tuple[LossTerms, NetOutput]:
+    """One optimiser step: :func:`forward_loss`, a finite-loss check, zero_grad, backward, gradient
+    clipping and ``optimizer.step()`` (the learning-rate schedule is the caller's).
+
+    Args:
+        net, batch, model_cfg, loss_cfg: as :func:`forward_loss`.
+        optimizer: the optimiser over ``net``'s parameters.
+        grad_clip: clip the gradient norm to this value, or None.
+        all_finite: combines this rank's "the loss is finite" with the other ranks' (DDP: an
+            all-reduce), so every rank stops together.
+
+    Raises:
+        NonFiniteLoss: the loss is not finite on some rank; nothing was updated.
+    """
+    terms, out = forward_loss(net, batch, model_cfg, loss_cfg)
+    if not all_finite(bool(torch.isfinite(terms.total))):
+        raise NonFiniteLoss(terms.as_dict())
+    optimizer.zero_grad(set_to_none=True)
+    terms.total.backward()
+    if grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
+    optimizer.step()
     return terms, out

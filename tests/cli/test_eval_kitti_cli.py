@@ -17,7 +17,7 @@ from lcps_model.nn.config import model_preset
 from lcps_model.data import ShardDataset
 from lcps_model.infer.evaluate import evaluate_dataset
 from lcps_model.nn.network import LCPSNet
-from lcps_model.infer.predict import load_for_inference
+from lcps_model.infer.predictor import Predictor
 from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.classes import SEMANTICKITTI_LEARNING_MAP, semantickitti_class_info
@@ -73,7 +73,7 @@ def test_eval_matches_shard_evaluation(kitti, tmp_path):
     assert "traffic-sign" in result.output
     from_files = json.loads(metrics.read_text())
     assert len(from_files["per_class"]) == 19
-    model = load_for_inference(ckpt, torch.device("cpu"))
+    model = Predictor.from_checkpoint(ckpt, torch.device("cpu"))
     direct = evaluate_dataset(model.net, ShardDataset(base / "shards"), torch.device("cpu"), model.post,
                               progress=False).to_json_dict()
     evaluated = from_files.pop("evaluated")

@@ -17,7 +17,7 @@ from lcps_model.nn.config import model_preset
 from lcps_model.data import ShardDataset
 from lcps_model.infer.evaluate import evaluate_dataset
 from lcps_model.nn.network import LCPSNet
-from lcps_model.infer.predict import load_for_inference
+from lcps_model.infer.predictor import Predictor
 from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 
@@ -88,7 +88,7 @@ def test_predict_then_eval_nuscenes(dataset, tmp_path):
     assert evaluated["model"]["checkpoint"] == str(ckpt.resolve()) and evaluated["frames"] == 2
     assert len(lidarseg["per_class"]) == 16 and lidarseg["frames"] == 2 and 0.0 <= lidarseg["mIoU"] <= 1.0
     # the same model evaluated on the shards directly gives the same numbers
-    model = load_for_inference(ckpt, torch.device("cpu"))
+    model = Predictor.from_checkpoint(ckpt, torch.device("cpu"))
     direct = evaluate_dataset(model.net, ShardDataset(base / "shards"), torch.device("cpu"), model.post,
                               progress=False).to_json_dict()
     assert from_files == direct

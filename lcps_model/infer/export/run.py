@@ -15,7 +15,7 @@ import torch
 from lcps_model.infer.export.commit import IDENTITY_NAME, check_eval_set_name, commit, file_sha256, staging_dir
 from lcps_model.infer.export.nuscenes import NuScenesSubmission
 from lcps_model.infer.export.semantickitti import KittiSubmission
-from lcps_model.infer.predict import iterate_predictions, load_for_inference, open_dataset
+from lcps_model.infer.predictor import Predictor
 from lcps_model.infer.render import BevView, render_frame
 from schemas.atomic import write_text_atomic
 from schemas.reader import ShardReader
@@ -104,8 +104,8 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
 
         require_rerun("lcps-predict --rrd")  # fail before the model runs
     device = torch.device(device)
-    model = load_for_inference(checkpoint, device)
-    dataset = open_dataset(model, shards)
+    model = Predictor.from_checkpoint(checkpoint, device)
+    dataset = model.open_dataset(shards)
     manifest = dataset.manifest
     fmt = fmt or manifest.dataset
     if fmt not in FORMATS:
@@ -114,11 +114,6 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
     if fmt != source:
         raise ValueError(f"{shards}: shards hold {source} classes, so they cannot be written as {fmt} files; "
                          f"pass --format {source}.")
-    if model.uses_camera:
-        from lcps_model.infer.camera_check import check_cameras
-        from lcps_model.train.checkpoint import load_checkpoint
-
-        check_cameras(load_checkpoint(checkpoint), manifest, True, shards, checkpoint)
     out = Path(out)
     if fmt == "nuscenes":
         eval_set = eval_set or manifest.split
@@ -182,8 +177,8 @@ def _predict_into(stage: Path, model, dataset, fmt: str, eval_set: str | None, b
     tic = time.perf_counter()
     try:
         with stack:  # the recording is finished (or its partial file removed) however the loop ends
-            for pred in iterate_predictions(model, dataset, device, batch_size=batch_size, workers=workers,
-                                            progress=progress):
+            for pred in model.predictions(dataset, device, batch_size=batch_size, workers=workers,
+                                          progress=progress):
                 if fmt == "nuscenes":
                     writer.write(pred.token, pred.semantic, pred.panoptic_class, pred.instance)
                 else:

@@ -9,7 +9,8 @@ import torch
 from lcps_model.nn.config import model_preset
 from lcps_model.data import ShardDataset, collate_frames
 from lcps_model.data.testing import write_tiny_shards
-from lcps_model.infer.evaluate import evaluate_dataset, predict_batch, read_panoptic_submission
+from lcps_model.infer.evaluate import evaluate_dataset, read_panoptic_submission
+from lcps_model.infer.predictor import Predictor
 from lcps_model.nn.network import LCPSNet
 
 
@@ -25,8 +26,9 @@ def setup(tmp_path_factory):
 def test_predictions_do_not_depend_on_batch_company(setup):
     ds, net = setup
     things = tuple(range(1, 11))
-    together = predict_batch(net, collate_frames([ds[0], ds[1]]), things, 0)
-    alone = predict_batch(net, collate_frames([ds[1]]), things, 0)
+    predictor = Predictor(net=net, classes={"things": list(things), "ignore_index": 0, "names": []})
+    together = [r[1:] for r in predictor.predict_batch(collate_frames([ds[0], ds[1]]))]
+    alone = [r[1:] for r in predictor.predict_batch(collate_frames([ds[1]]))]
     assert torch.equal(together[1][0], alone[0][0]) and torch.equal(together[1][1], alone[0][1])
     for sem, inst in together:
         assert sem.dtype == torch.int64 and inst.dtype == torch.int64 and sem.shape == (150,)

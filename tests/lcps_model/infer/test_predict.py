@@ -13,11 +13,10 @@ from lcps_model.nn.inputs import CameraPointBatch
 from lcps_model.nn.config import model_preset
 from lcps_model.data import collate_frames
 from lcps_model.data.testing import write_tiny_shards
-from lcps_model.infer.evaluate import predict_batch as eval_predict_batch
+from lcps_model.infer.evaluate import evaluate_dataset
 from lcps_model.nn.network import LCPSNet
-from lcps_model.infer.predict import (
-    LoadedModel, iterate_predictions, load_for_inference, network_input, open_dataset, semantic_from_logits,
-)
+from lcps_model.data.collate import network_input
+from lcps_model.infer.predictor import Predictor, semantic_from_logits
 from lcps_model.train import run_preset
 from lcps_model.train.checkpoint import save_checkpoint
 from schemas.classes import nuscenes_class_info
@@ -41,8 +40,8 @@ def tiny_checkpoint(path, classes=None, seed=0):
 def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("pred")
     shards = write_tiny_shards(root / "s", num_frames=3, points_per_frame=160)
-    model = load_for_inference(tiny_checkpoint(root / "m.pt"), CPU)
-    return model, open_dataset(model, shards)
+    model = Predictor.from_checkpoint(tiny_checkpoint(root / "m.pt"), CPU)
+    return model, model.open_dataset(shards)
 
 
 def test_fill_rule_best_non_ignore_class():
@@ -57,7 +56,7 @@ def test_fill_rule_best_non_ignore_class():
 
 def test_predictions_cover_every_point(setup):
     model, ds = setup
-    preds = list(iterate_predictions(model, ds, CPU, batch_size=2, progress=False))
+    preds = list(model.predictions(ds, CPU, batch_size=2, progress=False))
     assert [p.index for p in preds] == [0, 1, 2] and [p.token for p in preds] == ds.tokens
     for p in preds:
         assert p.num_points == ds.num_points[p.index] == p.panoptic_class.shape[0] == p.instance.shape[0]
@@ -72,42 +71,46 @@ def test_predictions_cover_every_point(setup):
 
 def test_batch_size_does_not_change_results_and_matches_evaluation(setup):
     model, ds = setup
-    one = list(iterate_predictions(model, ds, CPU, batch_size=1, progress=False))
-    three = list(iterate_predictions(model, ds, CPU, batch_size=3, progress=False))
+    one = list(model.predictions(ds, CPU, batch_size=1, progress=False))
+    three = list(model.predictions(ds, CPU, batch_size=3, progress=False))
     for a, b in zip(one, three):
         assert np.array_equal(a.semantic, b.semantic) and np.array_equal(a.instance, b.instance)
         assert np.array_equal(a.panoptic_class, b.panoptic_class)
     batch = collate_frames([ds[0], ds[1], ds[2]])
-    reference = eval_predict_batch(model.net, batch, model.things, model.ignore_index, model.post)
-    for p, (sem, inst) in zip(three, reference):
+    reference = model.predict_batch(batch)
+    for p, (_, sem, inst) in zip(three, reference):
         assert np.array_equal(p.panoptic_class, sem.numpy()) and np.array_equal(p.instance, inst.numpy())
+    # evaluation scores exactly these predictions: the same path, with the labels attached
+    assert all(p.truth is not None and p.truth.semantic.shape == p.semantic.shape for p in three)
+    assert evaluate_dataset(model.net, ds, CPU, model.post, progress=False).num_frames == 3
 
 
 def test_subset_of_frames_and_class_mismatch(setup, tmp_path):
     model, ds = setup
-    assert [p.index for p in iterate_predictions(model, ds, CPU, frames=[2], progress=False)] == [2]
+    assert [p.index for p in model.predictions(ds, CPU, frames=[2], progress=False)] == [2]
     kitti = write_tiny_shards(tmp_path / "k", num_frames=1, points_per_frame=50, dataset="semantickitti")
     with pytest.raises(ValueError, match="differ from those"):
-        open_dataset(model, kitti)
+        model.open_dataset(kitti)
     with pytest.raises(FileNotFoundError, match="no checkpoint file"):
-        load_for_inference(tmp_path / "none.pt", CPU)
+        Predictor.from_checkpoint(tmp_path / "none.pt", CPU)
 
 
 def test_fused_model_gets_images_and_pairs(setup):
     model, ds = setup
-    fused = LoadedModel(net=SimpleNamespace(cfg=SimpleNamespace(uses_images=True)), classes=model.classes,
-                        post=model.post, uses_camera=True, checkpoint=model.checkpoint)
+    fused = Predictor(net=SimpleNamespace(cfg=SimpleNamespace(uses_images=True)), classes=model.classes,
+                      post=model.post, checkpoint=model.checkpoint)
+    assert fused.uses_camera and not model.uses_camera
     ds.load_images = True
     try:
         batch = collate_frames([ds[0], ds[1]])
     finally:
         ds.load_images = False
-    inp = network_input(fused, batch)
+    inp = network_input(batch, fused.uses_camera)
     assert isinstance(inp, CameraPointBatch) and inp.num_pairs == batch.pair_point.shape[0]
     assert inp.images.shape[:2] == (2, 6)
-    assert network_input(model, batch) is batch.points
+    assert network_input(batch, model.uses_camera) is batch.points
     with pytest.raises(ValueError, match="has none"):
-        network_input(fused, collate_frames([ds[0]]))
+        network_input(collate_frames([ds[0]]), fused.uses_camera)
 
 
 def test_export_unlabelled_shards_needs_eval_set(tmp_path):
@@ -134,12 +137,12 @@ def test_fused_checkpoint_predicts_with_images(tmp_path):
     ckpt = save_checkpoint(tmp_path / "f.pt", {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
                                                "train_config": run_preset("tiny").to_dict(),
                                                "classes": nuscenes_class_info()})
-    model = load_for_inference(ckpt, CPU)
+    model = Predictor.from_checkpoint(ckpt, CPU)
     assert model.uses_camera
-    ds = open_dataset(model, write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=120))
+    ds = model.open_dataset(write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=120))
     assert ds.load_images
-    one = list(iterate_predictions(model, ds, CPU, batch_size=1, progress=False))
-    two = list(iterate_predictions(model, ds, CPU, batch_size=2, progress=False))
+    one = list(model.predictions(ds, CPU, batch_size=1, progress=False))
+    two = list(model.predictions(ds, CPU, batch_size=2, progress=False))
     for a, b in zip(one, two):  # SARA / PVP results of a frame do not depend on its batch company
         assert np.array_equal(a.semantic, b.semantic) and np.array_equal(a.instance, b.instance)
         assert a.num_points == 120 and (a.semantic >= 1).all()
