@@ -15,10 +15,10 @@ def test_collate_offsets_and_pair_rows(tmp_path):
     batch = collate_frames(frames)
     assert batch.offsets.tolist() == [0, 50, 100] and batch.tokens == ["tok0000", "tok0002"]
     assert batch.points.batch_index.tolist() == [0] * 50 + [1] * 50
-    assert batch.images.shape == (2, 6, 3, 36, 64) and batch.camera_size.shape == (2, 6, 2)
+    assert batch.images.shape == (2, 6, 3, 36, 64) and batch.points.camera_size.shape == (2, 6, 2)
     # pair rows index the concatenated points: the pair's point is the frame's point
     n0 = len(frames[0].pair_point)
-    assert torch.equal(batch.points.xyz[batch.pair_point[n0:]], frames[1].xyz[frames[1].pair_point])
+    assert torch.equal(batch.points.xyz[batch.points.pair_point[n0:]], frames[1].xyz[frames[1].pair_point])
     assert torch.equal(batch.sem_labels[50:], frames[1].sem)
     moved = batch.to("cpu")
     assert moved.points.xyz.dtype == torch.float32 and moved.tokens == batch.tokens

@@ -106,7 +106,7 @@ def test_fused_model_gets_images_and_pairs(setup):
     finally:
         ds.load_images = False
     inp = network_input(batch, fused.uses_camera)
-    assert isinstance(inp, CameraPointBatch) and inp.num_pairs == batch.pair_point.shape[0]
+    assert isinstance(inp, CameraPointBatch) and inp.num_pairs == batch.points.pair_point.shape[0]
     assert inp.images.shape[:2] == (2, 6)
     assert network_input(batch, model.uses_camera) is batch.points
     with pytest.raises(ValueError, match="has none"):

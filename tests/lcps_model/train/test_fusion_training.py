@@ -33,7 +33,7 @@ def test_total_loss_weights_and_l2d(shards):
     cfg = model_preset("tiny-full")
     net = LCPSNet(cfg)
     batch = _batch(shards)
-    assert batch.pair_point.numel() > 0
+    assert batch.points.pair_point.numel() > 0
     terms, out = forward_loss(net, batch, cfg, LossConfig())
     # L_2D by hand: CE of the pair logits (not of softmax outputs) against the pairs' point labels, ignore 0.
     labels = batch.sem_labels[out.pair_point]
