@@ -14,6 +14,10 @@ import typer
 
 from cli.errors import user_errors
 from cli.threads import THREADS_HELP, apply_threads, resolve_threads
+from lcps_prep.config import DATASET_DEFAULTS, PREP_DEFAULTS
+
+# Defaults live in lcps_prep.config only; the options pass on what the user gave.
+_NUS, _KITTI = DATASET_DEFAULTS["nuscenes"], DATASET_DEFAULTS["semantickitti"]
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Offline prep: ACPA alignment into Parquet shards.")
 
@@ -21,19 +25,23 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, help="Offline prep
 @app.command()
 def nuscenes(
     root: Path = typer.Option(..., help="nuScenes root (holds <version>/, samples/, lidarseg/, panoptic/)."),
-    version: str = typer.Option("v1.0-mini", help="version folder, e.g. v1.0-trainval."),
+    version: Optional[str] = typer.Option(None, help=f"version folder, e.g. v1.0-trainval (default {_NUS['version']})."),
     out: Path = typer.Option(..., help="output shard folder (resumed when it holds a run of the same config)."),
     split: Optional[str] = typer.Option(None, help="official split, e.g. train, val, mini_train."),
     scenes: Optional[list[str]] = typer.Option(None, help="explicit scene names (repeat the option); instead of --split."),
     allow_partial_split: bool = typer.Option(False, "--allow-partial-split",
                                              help="accept a split whose scenes are not all present (manifest records it as partial)."),
     workers: int = typer.Option(1, min=1, help="worker processes; the output does not depend on it."),
-    image_scale: float = typer.Option(0.4, help="stored image size = round(original * scale)."),
-    min_depth: float = typer.Option(1.0, help="metres; pairs need camera depth > min_depth."),
+    image_scale: Optional[float] = typer.Option(None, help=f"stored image size = round(original * scale) "
+                                                f"(default {_NUS['image_scale']})."),
+    min_depth: Optional[float] = typer.Option(None, help=f"metres; pairs need camera depth > min_depth "
+                                              f"(default {_NUS['min_depth']})."),
     no_compensation: bool = typer.Option(False, "--no-compensation", help="ablation: no ego-motion compensation."),
     on_error: str = typer.Option("fail", help="fail: stop at a bad frame; skip: record it and go on."),
-    frames_per_shard: int = typer.Option(16, min=1, help="keyframes of one scene per shard file."),
-    jpeg_quality: int = typer.Option(90, help="quality of the re-encoded images."),
+    frames_per_shard: Optional[int] = typer.Option(None, min=1, help=f"keyframes of one scene per shard file "
+                                                   f"(default {PREP_DEFAULTS['frames_per_shard']})."),
+    jpeg_quality: Optional[int] = typer.Option(None, help=f"quality of the re-encoded images "
+                                               f"(default {PREP_DEFAULTS['jpeg_quality']})."),
     fast_decode: bool = typer.Option(True, "--fast-decode/--full-decode", help="scale <= 0.5: decode JPEGs at half size (DCT scaling) before resizing; --full-decode decodes full size (slower)."),
     threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
@@ -45,11 +53,12 @@ def nuscenes(
 
     with user_errors("lcps-prep"):
         threads = apply_threads(resolve_threads(threads, workers - 1), torch=False)
-        config = PrepConfig(
-            dataset="nuscenes", root=str(root), version=version, split=split,
-            scenes=tuple(scenes) if scenes else None, image_scale=image_scale, min_depth=min_depth,
-            compensation=not no_compensation, on_error=on_error, frames_per_shard=frames_per_shard,
-            jpeg_quality=jpeg_quality, fast_decode=fast_decode, allow_partial_split=allow_partial_split,
+        given = {"version": version, "image_scale": image_scale, "min_depth": min_depth,
+                 "frames_per_shard": frames_per_shard, "jpeg_quality": jpeg_quality}
+        config = PrepConfig.preset(
+            "nuscenes", root=str(root), split=split, scenes=tuple(scenes) if scenes else None,
+            compensation=not no_compensation, on_error=on_error, fast_decode=fast_decode,
+            allow_partial_split=allow_partial_split, **{k: v for k, v in given.items() if v is not None},
         )
         result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress,
                           threads=threads)
@@ -75,11 +84,15 @@ def semantickitti(
     allow_partial_split: bool = typer.Option(False, "--allow-partial-split",
                                              help="accept a split whose scenes are not all present (manifest records it as partial)."),
     workers: int = typer.Option(1, min=1, help="worker processes; the output does not depend on it."),
-    image_scale: float = typer.Option(1.0, help="stored image size = round(original * scale); 1.0 keeps 1241x376."),
-    min_depth: float = typer.Option(0.0, help="metres; pairs need camera depth > min_depth (docs/design.md: > 0 for SemanticKITTI)."),
+    image_scale: Optional[float] = typer.Option(None, help=f"stored image size = round(original * scale) (default "
+                                                f"{_KITTI['image_scale']}: 1.0 keeps 1241x376)."),
+    min_depth: Optional[float] = typer.Option(None, help=f"metres; pairs need camera depth > min_depth (default "
+                                              f"{_KITTI['min_depth']}: every point in front of the camera)."),
     on_error: str = typer.Option("fail", help="fail: stop at a bad scan; skip: record it and go on."),
-    frames_per_shard: int = typer.Option(16, min=1, help="scans of one sequence per shard file."),
-    jpeg_quality: int = typer.Option(90, help="quality of the re-encoded images."),
+    frames_per_shard: Optional[int] = typer.Option(None, min=1, help=f"scans of one sequence per shard file "
+                                                   f"(default {PREP_DEFAULTS['frames_per_shard']})."),
+    jpeg_quality: Optional[int] = typer.Option(None, help=f"quality of the re-encoded images "
+                                               f"(default {PREP_DEFAULTS['jpeg_quality']})."),
     threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
@@ -90,10 +103,11 @@ def semantickitti(
 
     with user_errors("lcps-prep"):
         threads = apply_threads(resolve_threads(threads, workers - 1), torch=False)
+        given = {"image_scale": image_scale, "min_depth": min_depth, "frames_per_shard": frames_per_shard,
+                 "jpeg_quality": jpeg_quality}
         config = PrepConfig.preset(
-            "semantickitti", root=str(root), split=split, scenes=_sequence_list(sequences), image_scale=image_scale,
-            min_depth=min_depth, on_error=on_error, frames_per_shard=frames_per_shard, jpeg_quality=jpeg_quality,
-            allow_partial_split=allow_partial_split,
+            "semantickitti", root=str(root), split=split, scenes=_sequence_list(sequences), on_error=on_error,
+            allow_partial_split=allow_partial_split, **{k: v for k, v in given.items() if v is not None},
         )
         result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress,
                           threads=threads)

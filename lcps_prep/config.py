@@ -20,6 +20,9 @@ DATASET_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 """Named presets: the per-dataset defaults ``PrepConfig.preset`` applies before the caller's overrides."""
 
+PREP_DEFAULTS: dict[str, Any] = {"frames_per_shard": 16, "jpeg_quality": 90}
+"""Defaults shared by both datasets (the one place they are set; the CLI help quotes them)."""
+
 
 @dataclass(frozen=True)
 class PrepConfig:
@@ -51,15 +54,15 @@ class PrepConfig:
 
     dataset: str = "nuscenes"
     root: str = ""
-    version: str = "v1.0-mini"
+    version: str = DATASET_DEFAULTS["nuscenes"]["version"]
     split: str | None = None
     scenes: tuple[str, ...] | None = None
-    image_scale: float = 0.4
-    min_depth: float = 1.0
+    image_scale: float = DATASET_DEFAULTS["nuscenes"]["image_scale"]
+    min_depth: float = DATASET_DEFAULTS["nuscenes"]["min_depth"]
     compensation: bool = True
     on_error: str = "fail"
-    frames_per_shard: int = 16
-    jpeg_quality: int = 90
+    frames_per_shard: int = PREP_DEFAULTS["frames_per_shard"]
+    jpeg_quality: int = PREP_DEFAULTS["jpeg_quality"]
     fast_decode: bool = True
     allow_partial_split: bool = False
 
@@ -129,4 +132,4 @@ class PrepConfig:
         return cls(**data)
 
 
-__all__ = ["PrepConfig", "ON_ERROR_CHOICES", "DATASETS", "DATASET_DEFAULTS"]
+__all__ = ["PrepConfig", "ON_ERROR_CHOICES", "DATASETS", "DATASET_DEFAULTS", "PREP_DEFAULTS"]
