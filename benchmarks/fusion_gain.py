@@ -41,10 +41,10 @@ _MODULES = {"lcps-prep": "cli.prep", "lcps-train": "cli.train", "lcps-eval": "cl
 
 def finished(run_dir: Path, steps: int) -> bool:
     """True when ``run_dir/last.pt`` is the end of a run of ``steps`` steps (not a checkpoint of a run cut short)."""
-    import torch
+    from lcps_model.train.checkpoint import load_checkpoint
 
     last = run_dir / "last.pt"
-    return last.is_file() and torch.load(last, map_location="cpu", weights_only=False).get("step") == steps
+    return last.is_file() and load_checkpoint(last)["step"] == steps
 
 
 def run(command: list[str], dry_run: bool = False) -> None:
