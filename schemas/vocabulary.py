@@ -63,11 +63,12 @@ class MappedLabels:
     label_source: str
     ignore_index: int
 
-    def message(self, where: str) -> str:
-        """One line naming ``where``, the count, the first distinct ids and the rule applied."""
+    def message(self, where: str, outcome: str | None = None) -> str:
+        """One line naming ``where``, the count, the first distinct ids and ``outcome`` (default: the rule applied)."""
         ids = list(self.unknown_ids[:_REPORTED_IDS]) + (["..."] if len(self.unknown_ids) > _REPORTED_IDS else [])
+        outcome = outcome or f"they are mapped to the ignore class {self.ignore_index}."
         return (f"{where}: {self.unknown} point(s) carry raw labels {ids} that the {self.label_source} "
-                f"label map does not list; they are mapped to the ignore class {self.ignore_index}.")
+                f"label map does not list; {outcome}")
 
     def report(self, where: str) -> "MappedLabels":
         """Warn (``UnknownLabelWarning``) when any label was unknown; returns self."""
@@ -76,10 +77,9 @@ class MappedLabels:
         return self
 
     def refuse(self, where: str, hint: str = "") -> "MappedLabels":
-        """Raise ValueError when any label was unknown (for files that must hold listed ids only)."""
+        """Raise ValueError when any label was unknown (for files that must hold listed ids only); returns self."""
         if self.unknown:
-            raise ValueError(self.message(where).replace("; they are mapped to the ignore class", "; refused, not "
-                             "mapped to the ignore class") + (f" {hint}" if hint else ""))
+            raise ValueError(self.message(where, "refused, not mapped to the ignore class." + (f" {hint}" if hint else "")))
         return self
 
 
