@@ -1,12 +1,12 @@
 """Semantic-Aware Region Alignment, SARA (paper §3.3, docs/design.md, Network; official defects 3 and 4 fixed).
 
 A pixel classifier Theta (M x C, no bias) is trained on the pixels that LiDAR points project to
-(L_2D, :func:`sara_pixel_loss`). Its class activation maps CAM = Theta x F select, per camera image
+(L_2D: the ``pixel`` term of ``lcps_model.train.losses.panoptic_loss`` on :attr:`SARAOutput.pair_logits`). Its class activation maps CAM = Theta x F select, per camera image
 and class y, the pixels whose normalised activation exceeds tau; the region feature of (image, y)
 is the mean over those pixels of CAM_y(p) * F(p). Every alignment pair takes the region feature of
 its camera image and of its class y, extending one point-pixel match to a one-to-many relation.
 
-Choices where the paper is silent (documented here, tested in tests/lcps_model/test_sara.py):
+Choices where the paper is silent (documented here, tested in tests/lcps_model/nn/test_sara.py):
 
 - Normalisation. The paper thresholds "heatmap values" with a confidence tau = 0.7 but gives no
   formula; the official ``returnCAM`` min-max normalises over all classes and all images of the
@@ -21,13 +21,14 @@ Choices where the paper is silent (documented here, tested in tests/lcps_model/t
   (``relu(cam - tau) + tau``). The paper's activation sigma is unspecified; the official code
   applies none, nor does this module.
 - Regions are per camera image (docs/design.md, Network), not pooled over the batch as in the official code.
-- Gradients flow from the region features into Theta and F by default; the official code uses
-  ``weight.data`` (Theta learns from L_2D only): ``detach_theta_in_cam=True`` reproduces that.
+- Gradients flow from the region features into Theta and F; the official code uses
+  ``weight.data`` (Theta learns from L_2D only), which ``lcps_model.nn.fusion.official`` reproduces.
 - Class of a pair: argmax of its pixel logits over classes 1..M-1 (class 0 is the ignore class and
   has no region). With ``use_gt_class`` in training mode, pairs with a label != 0 take their label
   instead; ignored pairs keep the predicted class. In eval mode labels are never used, so passing
   labels for a validation loss cannot leak them into the features.
-- L_2D is the cross-entropy of the logits (not of softmax outputs, defect 4), ignore index 0.
+- L_2D is the cross-entropy of the logits (not of softmax outputs, defect 4), ignore index 0;
+  it lives with the other loss terms (``lcps_model.train.losses.panoptic_loss``).
 """
 
 from __future__ import annotations
@@ -35,11 +36,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 IGNORE_CLASS = 0
-"""Class index that is ignored by L_2D and never chosen as a pair's region class."""
+"""Class index that is never chosen as a pair's region class (the ignore class of L_2D)."""
 
 
 @dataclass(frozen=True)
@@ -52,34 +52,12 @@ class SARAOutput:
             where the gate keeps no pixel. Row 0 (ignore class) is computed but never selected.
         pair_region_feats: (P, C) float32 region feature of each pair's image and class.
         pair_class: (P,) int64 class whose region each pair took.
-        cams: (S, M, h, w) float32 per-frame normalised CAMs in [0, 1], detached, only when
-            ``forward(..., return_cams=True)``; else None (they are as big as the feature maps).
     """
 
     pair_logits: Tensor
     region_feats: Tensor
     pair_region_feats: Tensor
     pair_class: Tensor
-    cams: Tensor | None = None
-
-
-def sara_pixel_loss(pair_logits: Tensor, pair_labels: Tensor) -> Tensor:
-    """L_2D: mean cross-entropy of the pixel logits against the points' classes (paper eq. 1).
-
-    Args:
-        pair_logits: (P, M) float logits (NOT softmax probabilities: defect 4).
-        pair_labels: (P,) int64 class of each pair's point; 0 = ignore.
-
-    Returns:
-        Scalar float tensor. Zero (still attached to the graph) when no pair has a label != 0,
-        where ``F.cross_entropy`` would return NaN.
-    """
-    if pair_logits.ndim != 2 or pair_labels.shape != pair_logits.shape[:1]:
-        raise ValueError(f"sara_pixel_loss: expected logits (P, M) and labels (P,), got "
-                         f"{tuple(pair_logits.shape)} and {tuple(pair_labels.shape)}")
-    if not bool((pair_labels != IGNORE_CLASS).any()):
-        return pair_logits.sum() * 0.0
-    return F.cross_entropy(pair_logits, pair_labels.long(), ignore_index=IGNORE_CLASS)
 
 
 class SARA(nn.Module):
@@ -90,11 +68,10 @@ class SARA(nn.Module):
         num_classes: M, including the ignore class 0.
         tau: gate threshold on the normalised CAM, in [0, 1) (0.7 in the paper).
         use_gt_class: in training mode, pairs with a label take the region of their label.
-        detach_theta_in_cam: build the CAM from a detached Theta (official behaviour).
     """
 
     def __init__(self, feature_dim: int = 128, num_classes: int = 17, tau: float = 0.7,
-                 use_gt_class: bool = False, detach_theta_in_cam: bool = False):
+                 use_gt_class: bool = False):
         super().__init__()
         if num_classes < 2:
             raise ValueError(f"SARA: num_classes must be >= 2 (class 0 is ignore), got {num_classes}")
@@ -104,12 +81,10 @@ class SARA(nn.Module):
         self.num_classes = num_classes
         self.tau = float(tau)
         self.use_gt_class = use_gt_class
-        self.detach_theta_in_cam = detach_theta_in_cam
         self.classifier = nn.Linear(feature_dim, num_classes, bias=False)  # Theta, (M, C)
 
     def forward(self, feature_maps: Tensor, slot_frame: Tensor, pair_slot: Tensor,
-                pair_pixel_feats: Tensor, pair_labels: Tensor | None = None,
-                return_cams: bool = False) -> SARAOutput:
+                pair_pixel_feats: Tensor, pair_labels: Tensor | None = None) -> SARAOutput:
         """Pixel logits, region features per (image, class) and the region feature of each pair.
 
         Args:
@@ -120,7 +95,6 @@ class SARA(nn.Module):
             pair_pixel_feats: (P, C) float32 features sampled at each pair's pixel.
             pair_labels: optional (P,) int64 class of each pair's point, 0 = ignore; used only
                 with ``use_gt_class`` in training mode.
-            return_cams: also return the detached normalised CAMs (visualisation).
 
         Returns:
             :class:`SARAOutput`.
@@ -131,8 +105,7 @@ class SARA(nn.Module):
         pair_logits = self.classifier(pair_pixel_feats)  # (P, M)
 
         flat = feature_maps.reshape(s_n, c_n, h * w)  # (S, C, hw)
-        cam_theta = theta.detach() if self.detach_theta_in_cam else theta
-        cam = torch.matmul(cam_theta, flat)  # (S, M, hw)
+        cam = torch.matmul(theta, flat)  # (S, M, hw)
         norm = self._normalise_per_frame(cam, slot_frame)  # (S, M, hw) in [0, 1]
 
         keep = norm > self.tau  # (S, M, hw)
@@ -143,9 +116,8 @@ class SARA(nn.Module):
 
         pair_class = self._pair_class(pair_logits, pair_labels)  # (P,)
         pair_region_feats = region_feats[pair_slot, pair_class]  # (P, C)
-        cams = norm.detach().reshape(s_n, self.num_classes, h, w) if return_cams else None
         return SARAOutput(pair_logits=pair_logits, region_feats=region_feats,
-                          pair_region_feats=pair_region_feats, pair_class=pair_class, cams=cams)
+                          pair_region_feats=pair_region_feats, pair_class=pair_class)
 
     @staticmethod
     def _normalise_per_frame(cam: Tensor, slot_frame: Tensor) -> Tensor:

@@ -1,4 +1,6 @@
-"""SARA: hand-computed gate and region features, per-frame independence, pair classes, L_2D."""
+"""SARA: hand-computed gate and region features, per-frame independence, pair classes, gradients.
+
+L_2D (the pixel classifier's loss) is tested with the other loss terms (tests/lcps_model/train/test_losses.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +8,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from lcps_model.nn.fusion.sara import SARA, SARAOutput, sara_pixel_loss
+from lcps_model.nn.fusion.official import official_sara
+from lcps_model.nn.fusion.sara import SARA, SARAOutput
 
 
 def _hand_case() -> tuple[SARA, torch.Tensor]:
@@ -26,8 +29,7 @@ def _hand_case() -> tuple[SARA, torch.Tensor]:
 def test_hand_computed_region_features_and_gate():
     sara, fmap = _hand_case()
     slot_frame = torch.tensor([0, 0])
-    out = sara(fmap, slot_frame, torch.zeros(0, dtype=torch.int64), torch.zeros(0, 2),
-               return_cams=True)
+    out = sara(fmap, slot_frame, torch.zeros(0, dtype=torch.int64), torch.zeros(0, 2))
     # Class 1 over the frame: min 0, max 10 -> kept 1.0 and 0.9 (image 0), 0.8 (image 1); 0.5 and
     # 0.2 fall under tau. Weighted mean of CAM * F over the kept pixels of each image.
     assert torch.allclose(out.region_feats[0, 1], torch.tensor([(10.0 + 0.9 * 9.0) / 2,
@@ -38,10 +40,11 @@ def test_hand_computed_region_features_and_gate():
     assert torch.allclose(out.region_feats[1, 2], torch.tensor([0.0, 5.0]))
     # Class 0 has a constant (zero) CAM: nothing kept, no NaN from a zero span.
     assert torch.equal(out.region_feats[:, 0], torch.zeros(2, 2))
-    assert out.cams.shape == (2, 3, 4, 4)
-    assert out.cams[0, 1, 1, 1].item() == pytest.approx(0.9)
-    assert out.cams[1, 1, 3, 3].item() == pytest.approx(0.8)  # per frame, not per image (1.0)
-    assert out.cams[0, 2, 3, 0].item() == 0.0 and out.cams[1, 2, 1, 2].item() == 1.0
+    cam = torch.matmul(sara.classifier.weight.detach(), fmap.reshape(2, 2, 16))
+    cams = SARA._normalise_per_frame(cam, slot_frame).reshape(2, 3, 4, 4)
+    assert cams[0, 1, 1, 1].item() == pytest.approx(0.9)
+    assert cams[1, 1, 3, 3].item() == pytest.approx(0.8)  # per frame, not per image (1.0)
+    assert cams[0, 2, 3, 0].item() == 0.0 and cams[1, 2, 1, 2].item() == 1.0
 
 
 def test_pair_takes_region_of_its_slot_and_predicted_class_excluding_ignore():
@@ -54,7 +57,6 @@ def test_pair_takes_region_of_its_slot_and_predicted_class_excluding_ignore():
     assert torch.equal(out.pair_logits, pix @ sara.classifier.weight.T)
     expected = out.region_feats[slots, torch.tensor([1, 2, 1])]
     assert torch.equal(out.pair_region_feats, expected)
-    assert out.cams is None
 
 
 def test_gt_class_only_in_training_and_only_for_labelled_pairs():
@@ -143,8 +145,6 @@ def test_no_pairs():
     assert isinstance(out, SARAOutput)
     assert out.pair_logits.shape == (0, 4) and out.pair_region_feats.shape == (0, 8)
     assert out.region_feats.shape == (2, 4, 8) and torch.isfinite(out.region_feats).all()
-    loss = sara_pixel_loss(out.pair_logits, torch.zeros(0, dtype=torch.int64))
-    assert loss.item() == 0.0
 
 
 def test_gradients_reach_theta_and_feature_maps():
@@ -159,33 +159,20 @@ def test_gradients_reach_theta_and_feature_maps():
     assert fmap.grad.abs().sum() > 0
     labels = torch.randint(1, 5, (pix.shape[0],), generator=gen)
     sara.zero_grad()
-    sara_pixel_loss(sara(fmap, slot_frame, pair_slot, pix).pair_logits, labels).backward()
+    F.cross_entropy(sara(fmap, slot_frame, pair_slot, pix).pair_logits, labels).backward()  # L_2D
     assert sara.classifier.weight.grad.abs().sum() > 0 and pix.grad.abs().sum() > 0
 
 
-def test_detached_theta_in_cam_learns_from_l2d_only():
+def test_official_sara_region_path_gives_theta_no_gradient():
+    # The official code builds the CAM from ``weight.data``: Theta learns from L_2D only.
     gen = torch.Generator().manual_seed(4)
-    sara = SARA(feature_dim=8, num_classes=5, tau=0.5, detach_theta_in_cam=True)
+    theta = torch.randn(5, 8, generator=gen, requires_grad=True)
     fmap, slot_frame, pair_slot, pix = _random_batch(gen, [2])
     fmap.requires_grad_(True)
-    sara(fmap, slot_frame, pair_slot, pix).pair_region_feats.square().sum().backward()
-    assert sara.classifier.weight.grad is None or sara.classifier.weight.grad.abs().sum() == 0
+    _, region = official_sara(theta, fmap, slot_frame, pair_slot, pix, 0.5)
+    region.square().sum().backward()
+    assert theta.grad is None or theta.grad.abs().sum() == 0
     assert fmap.grad.abs().sum() > 0
-
-
-def test_l2d_is_cross_entropy_on_logits_not_on_softmax():
-    gen = torch.Generator().manual_seed(5)
-    logits = torch.randn(20, 6, generator=gen) * 3
-    labels = torch.randint(0, 6, (20,), generator=gen)
-    labels[:3] = 0
-    loss = sara_pixel_loss(logits, labels)
-    assert torch.allclose(loss, F.cross_entropy(logits, labels, ignore_index=0))
-    double_softmax = F.cross_entropy(logits.softmax(dim=1), labels, ignore_index=0)
-    assert abs(loss.item() - double_softmax.item()) > 1e-2
-    # Ignored pairs do not count: changing their logits leaves the loss unchanged.
-    changed = logits.clone()
-    changed[:3] += 100.0
-    assert torch.equal(sara_pixel_loss(changed, labels), loss)
 
 
 def test_bad_input_raises_clear_errors():

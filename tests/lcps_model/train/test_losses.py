@@ -134,6 +134,32 @@ def test_pixel_term_uses_logits():
                       pixel_logits=logits)
 
 
+def test_pixel_term_is_cross_entropy_on_logits_not_on_softmax_and_ignores_label_0():
+    # L_2D of SARA (paper eq. 1): the official code applied CE to softmax outputs (defect 4).
+    gen = torch.Generator().manual_seed(5)
+    logits = torch.randn(20, 6, generator=gen) * 3
+    labels = torch.randint(0, 6, (20,), generator=gen)
+    labels[:3] = 0
+    t = _targets()
+
+    def pixel(lg, lb):
+        return panoptic_loss(torch.randn(2, M), torch.tensor([1, 2]), t.center, t.offset, t,
+                             pixel_logits=lg, pixel_labels=lb).pixel
+
+    loss = pixel(logits, labels)
+    assert torch.allclose(loss, F.cross_entropy(logits, labels, ignore_index=0))
+    double_softmax = F.cross_entropy(logits.softmax(dim=1), labels, ignore_index=0)
+    assert abs(loss.item() - double_softmax.item()) > 1e-2
+    changed = logits.clone()
+    changed[:3] += 100.0  # ignored pixels do not count
+    assert torch.equal(pixel(changed, labels), loss)
+    # No labelled pixel (or no pixel at all): exactly 0, still attached, where F.cross_entropy is NaN.
+    empty = torch.zeros(0, 6, requires_grad=True)
+    none = pixel(empty, torch.zeros(0, dtype=torch.int64))
+    assert none.item() == 0.0 and none.requires_grad
+    assert pixel(logits, torch.zeros(20, dtype=torch.int64)).item() == 0.0
+
+
 def test_gradients_reach_every_parameter():
     gen = torch.Generator().manual_seed(3)
     head = torch.nn.Conv2d(4, 5, 3, padding=1)
