@@ -230,11 +230,6 @@ class ModelConfig:
         return self.point_mlp[-1]
 
     @property
-    def backbone_out_dim(self) -> int:
-        """Width of the backbone's per-voxel output features (128 officially)."""
-        return 2 * self.backbone_channels[1]
-
-    @property
     def uses_images(self) -> bool:
         """True when the network has an image branch and needs camera images and pairs."""
         return self.fusion != "none"

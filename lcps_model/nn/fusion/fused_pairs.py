@@ -45,11 +45,6 @@ class CameraSlots:
     pair_uv: Tensor
     dropped_pairs: int
 
-    @property
-    def num_slots(self) -> int:
-        """S, the number of valid images."""
-        return int(self.slot_frame.shape[0])
-
 
 def camera_slots(batch: CameraPointBatch) -> CameraSlots:
     """Number the valid camera images of ``batch`` and map every pair to its image.

@@ -32,12 +32,9 @@ def _triple(name: str, value: IntOr3, minimum: int) -> tuple[int, int, int]:
 
 class _SparseConvBase(nn.Module):
     def __init__(self, kind: str, in_channels: int, out_channels: int, kernel_size: IntOr3,
-                 stride: IntOr3, padding: IntOr3, dilation: IntOr3, groups: int, bias: bool,
-                 indice_key: Optional[str], algo: Any, fp32_accum: Optional[bool], name: Optional[str],
-                 backend: str, device: Any, dtype: Optional[torch.dtype]):
+                 stride: IntOr3, padding: IntOr3, dilation: IntOr3, bias: bool,
+                 indice_key: Optional[str], backend: str, device: Any, dtype: Optional[torch.dtype]):
         super().__init__()
-        if groups != 1:
-            raise ValueError(f"groups must be 1 (as in spconv), got {groups}")
         if backend not in BACKENDS:
             raise ValueError(f"unknown sparse backend {backend!r}; expected one of {BACKENDS}")
         self.kind = kind
@@ -47,7 +44,7 @@ class _SparseConvBase(nn.Module):
         self.padding = _triple("padding", padding, 0)
         self.dilation = _triple("dilation", dilation, 1)
         self.subm, self.inverse = kind == "subm", kind == "inverse"
-        self.indice_key, self.algo, self.fp32_accum, self.name = indice_key, algo, fp32_accum, name
+        self.indice_key = indice_key
         self.backend = backend
         if self.subm and any(k % 2 == 0 for k in self.kernel_size):
             raise ValueError(f"SubMConv3d needs odd kernel sizes (a centred kernel), got {self.kernel_size}")
@@ -186,10 +183,7 @@ class _SparseConvBase(nn.Module):
             raise TypeError(f"indice_key {self.indice_key!r} holds a rulebook of the torch backend; do "
                             "not mix backends within one network pass")
         if mod is None:
-            # Optional arguments only when set, so older spconv 2.x signatures also accept the call.
-            optional = {"algo": self.algo, "fp32_accum": self.fp32_accum, "name": self.name}
-            common = {"bias": self.bias is not None, "indice_key": self.indice_key,
-                      **{k: v for k, v in optional.items() if v is not None}}
+            common = {"bias": self.bias is not None, "indice_key": self.indice_key}
             if self.inverse:
                 mod = sp.SparseInverseConv3d(self.in_channels, self.out_channels, list(self.kernel_size), **common)
             else:
@@ -227,12 +221,11 @@ class SubMConv3d(_SparseConvBase):
     in spconv (the kernel is centred). Layers with the same ``indice_key`` reuse one rulebook."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: IntOr3, stride: IntOr3 = 1,
-                 padding: IntOr3 = 0, dilation: IntOr3 = 1, groups: int = 1, bias: bool = True,
-                 indice_key: Optional[str] = None, algo: Any = None, fp32_accum: Optional[bool] = None,
-                 name: Optional[str] = None, *, backend: str = "auto", device: Any = None,
+                 padding: IntOr3 = 0, dilation: IntOr3 = 1, *, bias: bool = True,
+                 indice_key: Optional[str] = None, backend: str = "auto", device: Any = None,
                  dtype: Optional[torch.dtype] = None):
-        super().__init__("subm", in_channels, out_channels, kernel_size, stride, padding, dilation, groups,
-                         bias, indice_key, algo, fp32_accum, name, backend, device, dtype)
+        super().__init__("subm", in_channels, out_channels, kernel_size, stride, padding, dilation,
+                         bias, indice_key, backend, device, dtype)
 
 
 class SparseConv3d(_SparseConvBase):
@@ -241,12 +234,11 @@ class SparseConv3d(_SparseConvBase):
     :class:`SparseInverseConv3d`."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: IntOr3, stride: IntOr3 = 1,
-                 padding: IntOr3 = 0, dilation: IntOr3 = 1, groups: int = 1, bias: bool = True,
-                 indice_key: Optional[str] = None, algo: Any = None, fp32_accum: Optional[bool] = None,
-                 name: Optional[str] = None, *, backend: str = "auto", device: Any = None,
+                 padding: IntOr3 = 0, dilation: IntOr3 = 1, *, bias: bool = True,
+                 indice_key: Optional[str] = None, backend: str = "auto", device: Any = None,
                  dtype: Optional[torch.dtype] = None):
-        super().__init__("conv", in_channels, out_channels, kernel_size, stride, padding, dilation, groups,
-                         bias, indice_key, algo, fp32_accum, name, backend, device, dtype)
+        super().__init__("conv", in_channels, out_channels, kernel_size, stride, padding, dilation,
+                         bias, indice_key, backend, device, dtype)
 
 
 class SparseInverseConv3d(_SparseConvBase):
@@ -254,8 +246,7 @@ class SparseInverseConv3d(_SparseConvBase):
     sites (same row order), using its pairs transposed; ``kernel_size`` must match it."""
 
     def __init__(self, in_channels: int, out_channels: int, kernel_size: IntOr3,
-                 indice_key: Optional[str] = None, bias: bool = True, algo: Any = None,
-                 fp32_accum: Optional[bool] = None, name: Optional[str] = None, *, backend: str = "auto",
+                 indice_key: Optional[str] = None, bias: bool = True, *, backend: str = "auto",
                  device: Any = None, dtype: Optional[torch.dtype] = None):
-        super().__init__("inverse", in_channels, out_channels, kernel_size, 1, 0, 1, 1, bias, indice_key,
-                         algo, fp32_accum, name, backend, device, dtype)
+        super().__init__("inverse", in_channels, out_channels, kernel_size, 1, 0, 1, bias, indice_key,
+                         backend, device, dtype)

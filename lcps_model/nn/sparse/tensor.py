@@ -69,10 +69,9 @@ class SparseConvTensor:
     """
 
     def __init__(self, features: torch.Tensor, indices: torch.Tensor, spatial_shape: Sequence[int],
-                 batch_size: int, grid: Optional[torch.Tensor] = None, voxel_num: Optional[Any] = None,
-                 indice_dict: Optional[dict] = None, benchmark: bool = False):
-        """Validate and wrap. ``grid``, ``voxel_num`` and ``benchmark`` exist for spconv signature
-        compatibility and are ignored. Raises TypeError/ValueError naming the bad value."""
+                 batch_size: int, *, indice_dict: Optional[dict] = None):
+        """Validate and wrap (spconv's signature without its ``grid`` / ``voxel_num`` / ``benchmark``
+        options, which nothing here uses). Raises TypeError/ValueError naming the bad value."""
         shape = [int(s) for s in spatial_shape]
         _check_indices(features, indices, shape, int(batch_size))
         self._init(features, indices, shape, int(batch_size), {} if indice_dict is None else indice_dict)
@@ -102,11 +101,6 @@ class SparseConvTensor:
         raise ValueError(
             "SparseConvTensor.features cannot be assigned; use x = x.replace_feature(new_features)"
         )
-
-    @property
-    def spatial_size(self) -> int:
-        """Cells per sample, ``D0 * D1 * D2``."""
-        return self.spatial_shape[0] * self.spatial_shape[1] * self.spatial_shape[2]
 
     def replace_feature(self, feature: torch.Tensor) -> "SparseConvTensor":
         """Same sites and (shared) indice cache, new (N, C') features. Raises ValueError on a row
