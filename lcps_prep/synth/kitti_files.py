@@ -23,27 +23,6 @@ def write_calib(path: Path, matrices: dict[str, np.ndarray]) -> None:
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def read_calib_txt(path: Path) -> dict[str, np.ndarray]:
-    """Parse calib.txt into "P0".."P3", "Tr" -> (3, 4) float64.
-
-    Raises:
-        ValueError: a required key is missing or a line does not hold 12 numbers (names the file).
-    """
-    out: dict[str, np.ndarray] = {}
-    for lineno, line in enumerate(Path(path).read_text(encoding="utf-8").splitlines(), start=1):
-        key, sep, rest = line.partition(":")
-        if not sep:
-            continue
-        values = rest.split()
-        if len(values) != 12:
-            raise ValueError(f"{path}:{lineno}: {key.strip()} has {len(values)} numbers, expected 12 (3x4 row-major).")
-        out[key.strip()] = np.array([float(v) for v in values], dtype=np.float64).reshape(3, 4)
-    missing = [k for k in CALIB_KEYS if k not in out]
-    if missing:
-        raise ValueError(f"{path}: lacks {missing}; a KITTI odometry calib.txt has P0..P3 and Tr.")
-    return out
-
-
 def write_poses(path: Path, poses: np.ndarray) -> None:
     """Write (F, 4, 4) float64 cam0 poses (first cam0 frame <- cam0 frame of each scan) as 12 numbers per line."""
     rows = np.asarray(poses, dtype=np.float64)[:, :3, :4].reshape(-1, 12)

@@ -13,7 +13,8 @@ import pytest
 from lcps_prep.synth import KittiSynthConfig, generate_semantickitti, load_kitti_render, load_kitti_truth
 from lcps_prep.synth import kitti_rig as KR
 from lcps_prep.synth.kitti import sequence_rig
-from lcps_prep.synth.kitti_files import read_calib_txt, read_poses
+from lcps_prep.semantickitti.calib import read_calib
+from lcps_prep.synth.kitti_files import read_poses
 from schemas.classes import SEMANTICKITTI_LEARNING_MAP
 
 CFG = KittiSynthConfig.preset("test")
@@ -70,10 +71,10 @@ def test_layout_dtypes_and_labels(root):
 def test_calib_round_trip_and_kitti_values(root):
     calib, _ = sequence_rig(CFG)
     for seq in CFG.sequences:
-        parsed = read_calib_txt(root / "sequences" / seq / "calib.txt")
+        parsed = read_calib(root / "sequences" / seq / "calib.txt")  # the reader lcps-prep uses
         for key in ("P0", "P1", "P2", "P3"):
-            np.testing.assert_allclose(parsed[key], calib[key], rtol=1e-11, atol=1e-12)
-        np.testing.assert_allclose(parsed["Tr"], calib["Tr"][:3], rtol=1e-11, atol=1e-12)
+            np.testing.assert_allclose(parsed.projections[key], calib[key], rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(parsed.cam0_from_velo, calib["Tr"], rtol=1e-11, atol=1e-12)
     # At the native size the projections are sequence 00's, baselines in the 4th column.
     full, _ = sequence_rig(KittiSynthConfig())
     np.testing.assert_allclose(full["P2"], KR.projection_matrix("P2"), rtol=1e-12)
@@ -85,23 +86,16 @@ def test_calib_round_trip_and_kitti_values(root):
     assert calib["P2"][0, 2] == pytest.approx((607.1928 + 0.5) * 310 / 1241 - 0.5)
 
 
-def test_project_reader_parses_the_calib(root):
-    kitti_calib = pytest.importorskip("lcps_prep.semantickitti.calib")
-    calib, _ = sequence_rig(CFG)
-    parsed = kitti_calib.read_calib(root / "sequences" / "08" / "calib.txt")
-    np.testing.assert_allclose(parsed.cam0_from_velo, calib["Tr"], rtol=1e-11, atol=1e-12)
-
-
 def test_projection_formula_lands_on_true_pixel(root):
     for seq in CFG.sequences:
-        parsed = read_calib_txt(root / "sequences" / seq / "calib.txt")
-        tr4 = np.vstack([parsed["Tr"], [0.0, 0.0, 0.0, 1.0]])
+        parsed = read_calib(root / "sequences" / seq / "calib.txt")
+        tr4 = parsed.cam0_from_velo
         for scan in SCANS:
             points, _ = _scan(root, seq, scan)
             truth = load_kitti_truth(root, seq, scan)
             hom = np.c_[points[:, :3].astype(np.float64), np.ones(points.shape[0])]
             for cam in KR.CAMERAS:
-                uvw = hom @ (parsed[KR.CAMERA_PROJECTION[cam]] @ tr4).T
+                uvw = hom @ (parsed.projections[KR.CAMERA_PROJECTION[cam]] @ tr4).T
                 vis = truth[f"visible_{cam}"]
                 assert vis.sum() > 1000 and np.all(uvw[vis, 2] > 0)
                 uv = uvw[vis, :2] / uvw[vis, 2:3]

@@ -5,10 +5,9 @@ from lcps_model.train.losses.panoptic_loss import (
     LOSS_PRESETS,
     LossConfig,
     LossTerms,
-    PanopticLoss,
     loss_preset,
     panoptic_loss,
 )
 
-__all__ = ["LOSS_PRESETS", "LossConfig", "LossTerms", "PanopticLoss", "loss_preset", "lovasz_grad",
+__all__ = ["LOSS_PRESETS", "LossConfig", "LossTerms", "loss_preset", "lovasz_grad",
            "lovasz_softmax", "panoptic_loss"]

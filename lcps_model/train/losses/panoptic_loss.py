@@ -27,7 +27,7 @@ from typing import Literal
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 
 from lcps_model.train.losses.lovasz import lovasz_softmax
 from lcps_model.train.targets import BevTargets
@@ -188,26 +188,3 @@ def panoptic_loss(
 
     return LossTerms(total=total, sem_ce=sem_ce, sem_lovasz=sem_lovasz, center=center,
                      offset=offset, fog=fog, pixel=pixel)
-
-
-class PanopticLoss(nn.Module):
-    """``nn.Module`` wrapper of ``panoptic_loss`` holding a ``LossConfig`` (no parameters)."""
-
-    def __init__(self, config: LossConfig = LossConfig()) -> None:
-        super().__init__()
-        self.config = config
-
-    def forward(
-        self,
-        sem_logits: Tensor,
-        sem_labels: Tensor,
-        center_pred: Tensor,
-        offset_pred: Tensor,
-        targets: BevTargets,
-        fog_logits: Tensor | None = None,
-        pixel_logits: Tensor | None = None,
-        pixel_labels: Tensor | None = None,
-    ) -> LossTerms:
-        """See ``panoptic_loss``."""
-        return panoptic_loss(sem_logits, sem_labels, center_pred, offset_pred, targets,
-                             fog_logits, pixel_logits, pixel_labels, self.config)

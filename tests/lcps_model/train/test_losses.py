@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from lcps_model.train.losses import LOSS_PRESETS, LossConfig, PanopticLoss, loss_preset, panoptic_loss
+from lcps_model.train.losses import LOSS_PRESETS, LossConfig, loss_preset, panoptic_loss
 from lcps_model.train.targets import bev_instance_targets
 
 B, R, P, M = 2, 8, 12, 4
@@ -172,7 +172,7 @@ def test_gradients_reach_every_parameter():
     x = _inputs(gen)
     x.update(center_pred=out_map[:, :1], offset_pred=out_map[:, 1:3],
              fog_logits=out_map[:, 3:], sem_logits=sem(torch.randn(6, 5, generator=gen)))
-    terms = PanopticLoss(LOSS_PRESETS["paper"])(**x)
+    terms = panoptic_loss(**x, config=LOSS_PRESETS["paper"])
     terms.total.backward()
     for p in [*head.parameters(), *sem.parameters()]:
         assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0
