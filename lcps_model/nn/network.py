@@ -156,7 +156,7 @@ class LCPSNet(nn.Module):
         # SC: the cylinder stream (per-voxel max, Linear) rerun on the image-decorated point features.
         return self.encoder.voxel_proj(scatter_max(fused_points, voxels.point_voxel, voxels.num_voxels))
 
-    def predict(self, trunk: TrunkFeatures, voxels: CylinderVoxels, batch_size: int,
+    def predict(self, trunk: TrunkFeatures, voxels: CylinderVoxels,
                 pairs: Optional[PairFeatures] = None) -> NetOutput:
         """Stage 6: heads on the backbone's trunk features at the voxel sites (pairs: passed through)."""
         voxel_logits = self.semantic_head(trunk.semantic)
@@ -197,4 +197,4 @@ class LCPSNet(nn.Module):
         pairs = self.align(batch, point_labels)
         voxel_features = self.fuse(encoded.voxel_features, encoded.point_features, batch, voxels, pairs)
         trunk = self.backbone.forward_trunk(self.compress(voxel_features), voxels.voxel_indices, batch.batch_size)
-        return self.predict(trunk, voxels, batch.batch_size, pairs)
+        return self.predict(trunk, voxels, pairs)

@@ -101,7 +101,7 @@ def render_camera(world: World, t: float, global_from_cam: np.ndarray, intrinsic
         vv += v0
         uu += u0
         tk = hits.depth[vv, uu]
-        lo, a = local_frame(world, k, centre, yaw, rot, origin)
+        lo, a = local_frame(k, centre, yaw, rot, origin)
         x, y = xs[uu], ys[vv]
         lx, ly, lz = (lo[i] + tk * (a[i, 0] * x + a[i, 1] * y + a[i, 2]) for i in range(3))
         sun_local = a @ (rot.T @ _SUN)  # body_from_global @ sun

@@ -90,7 +90,7 @@ def _cylinder_t(lo: np.ndarray, a: np.ndarray, radius: float, hh: float, xs: np.
     return t
 
 
-def local_frame(world: World, k: int, centre: np.ndarray, yaw: np.ndarray, rot: np.ndarray,
+def local_frame(k: int, centre: np.ndarray, yaw: np.ndarray, rot: np.ndarray,
                 origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Camera origin (3,) and ray rows (3, 3) in primitive k's local frame (``local_d = A @ (x, y, 1)``).
 
@@ -129,7 +129,7 @@ def first_hits(world: World, centre: np.ndarray, yaw: np.ndarray, global_from_ca
         sub_t = depth[v0:v1 + 1, u0:u1 + 1]
         if rects.zmin[k] >= sub_t.max():  # wholly behind what the rectangle already shows
             continue
-        lo, a = local_frame(world, int(k), centre, yaw, rot, origin)
+        lo, a = local_frame(int(k), centre, yaw, rot, origin)
         sx, sy = xs[u0:u1 + 1], ys[v0:v1 + 1]
         if world.kind[k] == BOX:
             t = _box_t(lo, a, world.half[k], sx, sy)

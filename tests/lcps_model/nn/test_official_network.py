@@ -75,7 +75,7 @@ def test_outputs_and_intermediates_match_the_official_network(official_run):
         pooled = column_max_pool(getattr(net, f"{head}_decoder")(trunk))
         assert torch.equal(pooled.indices, torch.from_numpy(a[f"bev_pool_{name}_coords"]))
         close(pooled.features, a[f"bev_pool_{name}_feature"], f"{case} pooled BEV ({name})")
-    out = net.predict(trunk, voxels, 1)
+    out = net.predict(trunk, voxels)
     c = out.voxel_logits.shape[1]
     official_order = [*range(1, c), 0]  # official logit i = class i + 1, noise last
     close(out.voxel_logits[:, official_order], a["voxel_sem_logits"], f"{case} semantic logits")
@@ -117,7 +117,7 @@ def test_official_post_processing_gives_the_official_panoptic_per_point(official
                                   torch.zeros(len(a["xyz"]), dtype=torch.int64), net.cfg.grid)
     trunk = net.backbone.forward_trunk(net.compress(torch.from_numpy(a["voxel_fused_feature"])),
                                        voxels.voxel_indices, 1)
-    out = net.predict(trunk, voxels, 1)
+    out = net.predict(trunk, voxels)
     max_thing = max(net.cfg.thing_classes)
     for shift, centres, panoptic in ((0.0, "centers", "point_panoptic"),
                                      (float(a["pp_center_shift"]), "pp_shift_centers", "pp_shift_point_panoptic")):
