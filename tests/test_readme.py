@@ -22,7 +22,6 @@ def _notebook_block() -> str:
 
 
 def test_readme_notebook_example_runs(tmp_path: Path, fake_nuscenes, capsys: pytest.CaptureFixture) -> None:
-    pytest.importorskip("pandas")
     root = fake_nuscenes(scenes=(("scene-0061", 2),))
     out = tmp_path / "shards"
     result = CliRunner().invoke(app, ["nuscenes", "--root", str(root), "--out", str(out), "--split", "mini_train", "--allow-partial-split",

@@ -39,7 +39,6 @@ def shards_and_checkpoint(tmp_path):
 
 
 def test_predict_rrd_holds_prediction_and_truth(shards_and_checkpoint, tmp_path):
-    pytest.importorskip("rerun", reason="rerun-sdk (the viewer extra) is not installed")
     from lcps_view import read_recording
 
     shards, ckpt = shards_and_checkpoint

@@ -58,7 +58,6 @@ def test_errors_are_one_message_and_exit_1(tmp_path: Path) -> None:
 
 
 def test_synth_then_prep(tmp_path: Path) -> None:
-    pytest.importorskip("lcps_prep.synth")
     data = tmp_path / "synth"
     result = CliRunner().invoke(app, ["synth", "--out", str(data), "--preset", "test", "--seed", "3", "--scenes", "scene-0061"])
     assert result.exit_code == 0, result.output

@@ -7,6 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
+import nbformat
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
@@ -16,7 +17,6 @@ STRIP = ("python -c \"import nbformat as n, sys; p=sys.argv[1]; nb=n.read(p, 4);
 
 
 def test_committed_notebook_has_no_outputs():
-    nbformat = pytest.importorskip("nbformat")
     nb = nbformat.read(NOTEBOOK, as_version=4)
     nbformat.validate(nb)
     code = [c for c in nb.cells if c.cell_type == "code"]
@@ -45,10 +45,7 @@ def demo_like_shards(tmp_path_factory) -> Path:
 
 
 def test_notebook_executes_on_generated_shards(demo_like_shards, monkeypatch):
-    for module in ("nbclient", "ipykernel", "pandas", "duckdb", "matplotlib"):
-        pytest.importorskip(module, reason=f"{module} (the notebook / test extras) is not installed")
-    import nbclient
-    import nbformat
+    import nbclient  # the notebook's kernel needs ipykernel, pandas, duckdb and matplotlib (the test extra)
 
     nb = nbformat.read(NOTEBOOK, as_version=4)
     monkeypatch.setenv("LCPS_SHARDS", str(demo_like_shards))
@@ -65,7 +62,6 @@ def test_notebook_executes_on_generated_shards(demo_like_shards, monkeypatch):
 
 
 def test_notebook_names_its_extra_when_a_package_is_missing(monkeypatch, tmp_path):
-    nbformat = pytest.importorskip("nbformat")
     from schemas.extras import MissingExtraError
 
     imports = [c.source for c in nbformat.read(NOTEBOOK, as_version=4).cells if c.cell_type == "code"][1]

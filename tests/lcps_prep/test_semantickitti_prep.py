@@ -231,7 +231,7 @@ def test_resume_reuses_intact_shards_and_workers_do_not_change_bytes(tmp_path: P
 
 
 def test_cli_prep_inspect_overlay(tmp_path: Path) -> None:
-    root = write_fake_kitti(tmp_path / "k" / "dataset", {"08": 2, "09": 1})
+    write_fake_kitti(tmp_path / "k" / "dataset", {"08": 2, "09": 1})  # --root may name the folder above dataset/
     out = tmp_path / "shards"
     runner = CliRunner()
     result = runner.invoke(app, ["semantickitti", "--root", str(tmp_path / "k"), "--sequences", "08,9", "--out", str(out),

@@ -11,11 +11,8 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.prep import app
+from lcps_prep import synth
 from schemas.reader import ShardReader
-
-synth = pytest.importorskip("lcps_prep.synth")
-if not hasattr(synth, "generate_semantickitti"):
-    pytest.skip("lcps_prep.synth has no generate_semantickitti", allow_module_level=True)
 
 
 @pytest.fixture(scope="module")

@@ -10,11 +10,9 @@ from typer.testing import CliRunner
 
 from cli.prep import app
 from lcps_model.data.testing import write_tiny_shards
+from lcps_view import read_recording, stored_pinhole, stored_positions
 from schemas.labelmaps import label_maps, point_classes
 from schemas.reader import ShardReader
-
-pytest.importorskip("rerun", reason="rerun-sdk (the viewer extra) is not installed")
-from lcps_view import read_recording, stored_pinhole, stored_positions  # noqa: E402
 
 runner = CliRunner()
 

@@ -28,7 +28,6 @@ def test_scalars_of_record_by_hand():
 
 
 def test_train_tensorboard_events_match_metrics_jsonl(tmp_path):
-    pytest.importorskip("tensorboard", reason="tensorboard (the tensorboard extra) is not installed")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=80)
