@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
@@ -95,8 +94,7 @@ def test_inspect_verify_full_sha256(shards: Path) -> None:
     path.write_bytes(bytes(data))
     result = CliRunner().invoke(app, ["inspect", str(shards), "--verify", "--no-progress"])
     _one_line_error(result, str(path), "sha256 differs")
-    assert np.asarray([1]).size  # the folder is left as it was: verification never rewrites
-    assert path.read_bytes() == bytes(data)
+    assert path.read_bytes() == bytes(data)  # the folder is left as it was: verification never rewrites
 
 
 def test_malformed_manifest_names_the_file(shards: Path) -> None:

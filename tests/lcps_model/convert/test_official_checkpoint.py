@@ -125,7 +125,7 @@ def test_official_neighbor_search_matches_the_probe():
         ours = official_neighbor_table(b2, grid)
         frame1 = (b2[:, 0] == 1).nonzero().squeeze(1)
         hits = ours[frame1]
-        assert bool((hits[hits >= 0] >= 0).all()) and bool((b2[hits[hits >= 0], 0] == 1).all())
+        assert frame1.numel() > 0 and bool((b2[hits[hits >= 0], 0] == 1).all())
         assert torch.equal(ours[frame1, 13], frame1)
 
 
@@ -231,7 +231,8 @@ def test_eval_predict_and_warm_start_accept_a_converted_checkpoint(tmp_path):
                                "--out", str(conv)]).exit_code == 0
     result = runner.invoke(eval_app, ["shards", str(conv), str(shards), "--out", str(tmp_path / "m.json")])
     assert result.exit_code == 0, result.output
-    assert 0.0 <= json.loads((tmp_path / "m.json").read_text())["PQ"] <= 1.0
+    metrics = json.loads((tmp_path / "m.json").read_text())
+    assert 0.0 <= metrics["PQ"] <= 1.0 and metrics["evaluated"]["frames"] == 2
     result = runner.invoke(predict_app, [str(conv), str(shards), "--out", str(tmp_path / "sub"),
                                          "--eval-set", "generated"])
     assert result.exit_code == 0, result.output

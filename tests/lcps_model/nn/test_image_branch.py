@@ -206,5 +206,5 @@ def test_normalize_images_rejects_bad_input() -> None:
         normalize_images(torch.zeros(1, 4, 4, 3, dtype=torch.uint8), layout="NCHW")
     with pytest.raises(ValueError, match="layout"):
         normalize_images(torch.zeros(1, 3, 4, 4, dtype=torch.uint8), layout="CHW")  # type: ignore[arg-type]
-    with pytest.raises(TypeError):
+    with pytest.raises(TypeError, match="layout"):
         normalize_images(torch.zeros(1, 3, 4, 4, dtype=torch.uint8))  # type: ignore[call-arg]

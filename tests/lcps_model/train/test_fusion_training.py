@@ -71,8 +71,9 @@ def test_train_and_evaluate_full_model_end_to_end(tmp_path, shards):
     assert {"pixel", "fog"} <= result.last_loss.keys()
     net, _ = load_model(tmp_path / "run" / "last.pt")
     assert net.fusion is not None and net.fog_head is not None
-    metrics = evaluate_dataset(net, ShardDataset(shards, load_images=True), torch.device("cpu"), progress=False)
-    assert 0.0 <= metrics.pq <= 1.0
+    dataset = ShardDataset(shards, load_images=True)
+    metrics = evaluate_dataset(net, dataset, torch.device("cpu"), progress=False)
+    assert 0.0 <= metrics.pq <= 1.0 and metrics.num_frames == len(dataset) > 0
 
 
 def test_switch_overrides_are_validated(shards, tmp_path):
