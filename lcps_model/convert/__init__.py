@@ -5,8 +5,7 @@ from lcps_model.convert.official_keys import (
     KeyRule,
     class_row_permutation,
     official_key_rules,
-    official_part,
 )
 from lcps_model.convert.state_dict import ConversionReport, convert_official_state_dict, strip_ddp_prefix
 
-__all__ = ["ConversionReport", "KeyRule", "convert_official_state_dict", "strip_ddp_prefix", "OFFSET_ORIGIN_SHIFT", "class_row_permutation", "official_key_rules", "official_part"]
+__all__ = ["ConversionReport", "KeyRule", "convert_official_state_dict", "strip_ddp_prefix", "OFFSET_ORIGIN_SHIFT", "class_row_permutation", "official_key_rules"]

@@ -171,13 +171,6 @@ def official_key_rules(official_key: str) -> KeyRule | None:
     return None
 
 
-def official_part(official_key: str) -> str:
-    """The official top-level part of a key: ``UNet`` or ``<generator|segmentor>.<module>``
-    (e.g. ``cylinder_3d_spconv_seg.upBlock3_ins_heatmap``), for per-part parameter counts."""
-    parts = official_key.split(".")
-    return "UNet" if parts[0] == "UNet" else ".".join(parts[:2])
-
-
 def class_row_permutation(num_classes: int) -> list[int]:
     """Official rows in our order: ours[k] = official[perm[k]] = ``[C - 1, 0, 1, ..., C - 2]``."""
     return [num_classes - 1, *range(num_classes - 1)]

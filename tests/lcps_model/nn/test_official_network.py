@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from lcps_model.convert import OFFSET_ORIGIN_SHIFT, convert_official_state_dict, official_part
+from lcps_model.convert import OFFSET_ORIGIN_SHIFT, convert_official_state_dict
 from lcps_model.nn.heads import column_max_pool
 from lcps_model.nn.network import LCPSNet
 from lcps_model.nn.voxelize import cylindrical_voxelize
@@ -84,6 +84,13 @@ def test_outputs_and_intermediates_match_the_official_network(official_run):
     close(out.fog, a["instmap"], f"{case} FOG")
     pred = out.voxel_logits[:, official_order].argmax(1)[point_voxel] + 1
     assert torch.equal(pred, torch.from_numpy(a["point_semantic_pred"]))
+
+
+def official_part(official_key: str) -> str:
+    """The official top-level part of a key: ``UNet`` or ``<generator|segmentor>.<module>``
+    (e.g. ``cylinder_3d_spconv_seg.upBlock3_ins_heatmap``)."""
+    parts = official_key.split(".")
+    return "UNet" if parts[0] == "UNet" else ".".join(parts[:2])
 
 
 def test_parameter_counts_per_official_part(official_run):
