@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from lcps_model.convert import OFFSET_ORIGIN_SHIFT, convert_official_state_dict, official_part
+from lcps_model.convert import OFFSET_ORIGIN_SHIFT, convert_official_state_dict
 from lcps_model.nn.heads import column_max_pool
 from lcps_model.nn.network import LCPSNet
 from lcps_model.nn.voxelize import cylindrical_voxelize
@@ -75,7 +75,7 @@ def test_outputs_and_intermediates_match_the_official_network(official_run):
         pooled = column_max_pool(getattr(net, f"{head}_decoder")(trunk))
         assert torch.equal(pooled.indices, torch.from_numpy(a[f"bev_pool_{name}_coords"]))
         close(pooled.features, a[f"bev_pool_{name}_feature"], f"{case} pooled BEV ({name})")
-    out = net.predict(trunk, voxels, 1)
+    out = net.predict(trunk, voxels)
     c = out.voxel_logits.shape[1]
     official_order = [*range(1, c), 0]  # official logit i = class i + 1, noise last
     close(out.voxel_logits[:, official_order], a["voxel_sem_logits"], f"{case} semantic logits")
@@ -84,6 +84,13 @@ def test_outputs_and_intermediates_match_the_official_network(official_run):
     close(out.fog, a["instmap"], f"{case} FOG")
     pred = out.voxel_logits[:, official_order].argmax(1)[point_voxel] + 1
     assert torch.equal(pred, torch.from_numpy(a["point_semantic_pred"]))
+
+
+def official_part(official_key: str) -> str:
+    """The official top-level part of a key: ``UNet`` or ``<generator|segmentor>.<module>``
+    (e.g. ``cylinder_3d_spconv_seg.upBlock3_ins_heatmap``)."""
+    parts = official_key.split(".")
+    return "UNet" if parts[0] == "UNet" else ".".join(parts[:2])
 
 
 def test_parameter_counts_per_official_part(official_run):
@@ -117,7 +124,7 @@ def test_official_post_processing_gives_the_official_panoptic_per_point(official
                                   torch.zeros(len(a["xyz"]), dtype=torch.int64), net.cfg.grid)
     trunk = net.backbone.forward_trunk(net.compress(torch.from_numpy(a["voxel_fused_feature"])),
                                        voxels.voxel_indices, 1)
-    out = net.predict(trunk, voxels, 1)
+    out = net.predict(trunk, voxels)
     max_thing = max(net.cfg.thing_classes)
     for shift, centres, panoptic in ((0.0, "centers", "point_panoptic"),
                                      (float(a["pp_center_shift"]), "pp_shift_centers", "pp_shift_point_panoptic")):

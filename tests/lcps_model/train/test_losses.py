@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from lcps_model.train.losses import LOSS_PRESETS, LossConfig, PanopticLoss, loss_preset, panoptic_loss
+from lcps_model.train.losses import LOSS_PRESETS, LossConfig, loss_preset, panoptic_loss
 from lcps_model.train.targets import bev_instance_targets
 
 B, R, P, M = 2, 8, 12, 4
@@ -134,6 +134,32 @@ def test_pixel_term_uses_logits():
                       pixel_logits=logits)
 
 
+def test_pixel_term_is_cross_entropy_on_logits_not_on_softmax_and_ignores_label_0():
+    # L_2D of SARA (paper eq. 1): the official code applied CE to softmax outputs (defect 4).
+    gen = torch.Generator().manual_seed(5)
+    logits = torch.randn(20, 6, generator=gen) * 3
+    labels = torch.randint(0, 6, (20,), generator=gen)
+    labels[:3] = 0
+    t = _targets()
+
+    def pixel(lg, lb):
+        return panoptic_loss(torch.randn(2, M), torch.tensor([1, 2]), t.center, t.offset, t,
+                             pixel_logits=lg, pixel_labels=lb).pixel
+
+    loss = pixel(logits, labels)
+    assert torch.allclose(loss, F.cross_entropy(logits, labels, ignore_index=0))
+    double_softmax = F.cross_entropy(logits.softmax(dim=1), labels, ignore_index=0)
+    assert abs(loss.item() - double_softmax.item()) > 1e-2
+    changed = logits.clone()
+    changed[:3] += 100.0  # ignored pixels do not count
+    assert torch.equal(pixel(changed, labels), loss)
+    # No labelled pixel (or no pixel at all): exactly 0, still attached, where F.cross_entropy is NaN.
+    empty = torch.zeros(0, 6, requires_grad=True)
+    none = pixel(empty, torch.zeros(0, dtype=torch.int64))
+    assert none.item() == 0.0 and none.requires_grad
+    assert pixel(logits, torch.zeros(20, dtype=torch.int64)).item() == 0.0
+
+
 def test_gradients_reach_every_parameter():
     gen = torch.Generator().manual_seed(3)
     head = torch.nn.Conv2d(4, 5, 3, padding=1)
@@ -146,7 +172,7 @@ def test_gradients_reach_every_parameter():
     x = _inputs(gen)
     x.update(center_pred=out_map[:, :1], offset_pred=out_map[:, 1:3],
              fog_logits=out_map[:, 3:], sem_logits=sem(torch.randn(6, 5, generator=gen)))
-    terms = PanopticLoss(LOSS_PRESETS["paper"])(**x)
+    terms = panoptic_loss(**x, config=LOSS_PRESETS["paper"])
     terms.total.backward()
     for p in [*head.parameters(), *sem.parameters()]:
         assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0
