@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
 
+from lcps_prep import arrow_arrays
 from lcps_prep.acpa import CameraPairs, align_cameras, compose_cam_from_lidar, stored_pixel_index
 from lcps_prep.config import PrepConfig
 from lcps_prep.errors import PrepError
@@ -128,25 +130,26 @@ MapFn = Callable[[Callable, Iterable], Iterator]
 """``map`` or an executor's ``map``: how the cameras of a frame are spread over threads."""
 
 
+def encode_camera(cam: CameraRecord, config: PrepConfig) -> StoredImage:
+    """Decode, resize (INTER_AREA) and re-encode one camera image at ``config``'s scale and quality."""
+    data, w_s, h_s = rescale_image_file(
+        cam.image_path, cam.width, cam.height, config.image_scale, config.jpeg_quality, config.fast_decode
+    )
+    return StoredImage(data=data, width=w_s, height=h_s)
+
+
 def encode_images(frame: LidarFrame, config: PrepConfig, map_fn: MapFn = map) -> list[StoredImage]:
-    """Decode, resize (INTER_AREA) and re-encode every camera image of a frame, in camera order.
+    """encode_camera for every camera image of a frame, in camera order.
 
     Args:
         map_fn: ``map`` (one thread), or ``ThreadPoolExecutor.map``: OpenCV's codec and resize release
             the GIL, so the cameras then run in parallel; each image's bytes do not depend on it.
     """
-
-    def one(cam: CameraRecord) -> StoredImage:
-        data, w_s, h_s = rescale_image_file(
-            cam.image_path, cam.width, cam.height, config.image_scale, config.jpeg_quality, config.fast_decode
-        )
-        return StoredImage(data=data, width=w_s, height=h_s)
-
-    return list(map_fn(one, frame.cameras))
+    return list(map_fn(functools.partial(encode_camera, config=config), frame.cameras))
 
 
 def _label_column(values: np.ndarray | None, n: int, type_: pa.DataType) -> pa.Array:
-    return pa.nulls(n, type=type_) if values is None else pa.array(values, type=type_)
+    return pa.nulls(n, type=type_) if values is None else arrow_arrays.numeric(values)
 
 
 def build_tables(frame: LidarFrame, alignments: list[CameraAlignment], images: list[StoredImage], config: PrepConfig) -> FrameTables:
@@ -159,9 +162,9 @@ def build_tables(frame: LidarFrame, alignments: list[CameraAlignment], images: l
     token = frame.lidar_token
     points = pa.Table.from_arrays(
         [
-            pa.repeat(pa.scalar(token, pa.string()), n),
-            pa.array(np.arange(n, dtype=np.int32)),
-            *[pa.array(np.ascontiguousarray(pts[:, c])) for c in range(5)],
+            arrow_arrays.runs([token], [n]),
+            arrow_arrays.numeric(np.arange(n, dtype=np.int32)),
+            *[arrow_arrays.numeric(pts[:, c]) for c in range(5)],
             _label_column(frame.lidarseg, n, pa.uint8()),
             _label_column(frame.panoptic, n, pa.uint16()),
             _label_column(frame.raw_label, n, pa.uint32()),
@@ -184,32 +187,30 @@ def build_tables(frame: LidarFrame, alignments: list[CameraAlignment], images: l
         pairs_per_camera[cam.channel] = int(p.point_index.size)
         seen[p.point_index] = True
     num_pairs = sum(pairs_per_camera.values())
-    camera = pa.concat_arrays([pa.repeat(pa.scalar(al.camera.channel, pa.string()), al.pairs.point_index.size) for al in alignments])
-    numeric = {name: pa.array(np.concatenate(cols[name])) for name in cols}
+    camera = arrow_arrays.runs([al.camera.channel for al in alignments], [al.pairs.point_index.size for al in alignments])
+    numeric = {name: arrow_arrays.numeric(np.concatenate(cols[name])) for name in cols}
     alignment = pa.Table.from_arrays(
-        [pa.repeat(pa.scalar(token, pa.string()), num_pairs), numeric["point_index"], camera]
+        [arrow_arrays.runs([token], [num_pairs]), numeric["point_index"], camera]
         + [numeric[name] for name in ("u", "v", "depth", "row", "col")],
         schema=alignment_schema,
     )
 
     cams = [al.camera for al in alignments]
-    cameras = pa.Table.from_pylist(
+    k = len(cams)
+    cameras = pa.Table.from_arrays(
         [
-            {
-                "lidar_token": token,
-                "camera": cam.channel,
-                "camera_token": cam.token,
-                "timestamp": int(cam.timestamp),
-                "width": int(cam.width),
-                "height": int(cam.height),
-                "intrinsics": np.asarray(cam.intrinsics, dtype=np.float64).reshape(9).tolist(),
-                "cam_from_lidar": al.cam_from_lidar.reshape(16).tolist(),
-                "image_scale": float(config.image_scale),
-                "image_width": img.width,
-                "image_height": img.height,
-                "image": img.data,
-            }
-            for cam, al, img in zip(cams, alignments, images)
+            arrow_arrays.runs([token], [k]),
+            arrow_arrays.strings([cam.channel for cam in cams]),
+            arrow_arrays.strings([cam.token for cam in cams]),
+            arrow_arrays.numeric(np.array([int(cam.timestamp) for cam in cams], dtype=np.int64)),
+            arrow_arrays.numeric(np.array([int(cam.width) for cam in cams], dtype=np.int32)),
+            arrow_arrays.numeric(np.array([int(cam.height) for cam in cams], dtype=np.int32)),
+            arrow_arrays.fixed_lists(np.array([np.asarray(cam.intrinsics, dtype=np.float64).reshape(9) for cam in cams]).reshape(k, 9)),
+            arrow_arrays.fixed_lists(np.array([al.cam_from_lidar.reshape(16) for al in alignments], dtype=np.float64).reshape(k, 16)),
+            arrow_arrays.numeric(np.full(k, float(config.image_scale), dtype=np.float64)),
+            arrow_arrays.numeric(np.array([img.width for img in images], dtype=np.int32)),
+            arrow_arrays.numeric(np.array([img.height for img in images], dtype=np.int32)),
+            arrow_arrays.binaries([img.data for img in images]),
         ],
         schema=cameras_schema,
     )
@@ -227,10 +228,41 @@ def build_tables(frame: LidarFrame, alignments: list[CameraAlignment], images: l
     )
 
 
+@dataclass(frozen=True)
+class StartedFrame:
+    """A checked frame whose camera images are under way (``start_frame``); ``finish_frame`` completes it."""
+
+    frame: LidarFrame
+    config: PrepConfig
+    images: Iterator[StoredImage]
+
+
+def start_frame(frame: LidarFrame, config: PrepConfig, map_fn: MapFn = map) -> StartedFrame:
+    """check_frame, then hand the frame's cameras to ``map_fn``.
+
+    An executor's ``map`` submits them at once, so they are coded while this thread goes on (the
+    alignment, the next frame's read); ``map`` (lazy) codes them inside finish_frame. Same bytes.
+
+    Raises:
+        PrepError: the frame fails check_frame.
+    """
+    check_frame(frame)
+    return StartedFrame(frame, config, map_fn(functools.partial(encode_camera, config=config), frame.cameras))
+
+
+def finish_frame(started: StartedFrame) -> FrameTables:
+    """align_frame, collect the stored images and build_tables for a started frame.
+
+    Raises:
+        PrepError: an unusable camera image.
+    """
+    alignments = align_frame(started.frame, started.config)
+    return build_tables(started.frame, alignments, list(started.images), started.config)
+
+
 def frame_tables(frame: LidarFrame, config: PrepConfig, map_fn: MapFn = map) -> FrameTables:
     """check_frame, align_frame, encode_images (cameras spread by ``map_fn``) and build_tables in one call."""
-    check_frame(frame)
-    return build_tables(frame, align_frame(frame, config), encode_images(frame, config, map_fn), config)
+    return finish_frame(start_frame(frame, config, map_fn))
 
 
-__all__ = ["CameraAlignment", "StoredImage", "FrameTables", "check_frame", "align_frame", "encode_images", "build_tables", "frame_tables"]
+__all__ = ["CameraAlignment", "StoredImage", "FrameTables", "check_frame", "align_frame", "encode_camera", "encode_images", "build_tables", "StartedFrame", "start_frame", "finish_frame", "frame_tables"]

@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from lcps_prep.config import PrepConfig
 from lcps_prep.errors import PrepError
-from lcps_prep.frame_rows import frame_tables
+from lcps_prep.frame_rows import StartedFrame, finish_frame, start_frame
 from lcps_prep.prep_manifest import build_manifest
 from lcps_prep.records import FrameRef, LidarFrame
 from lcps_prep.shard_writer import (
@@ -117,9 +117,22 @@ def shard_frames(
         (frame tables, their positions in the run's keyframe list, skipped frames) for write_shard.
     """
     done, indices, skipped = [], [], []
-    for k, ref in enumerate(plan.frames):
+
+    def start(ref: FrameRef) -> StartedFrame | PrepError:
         try:
-            done.append(frame_tables(reader.load_frame(ref.lidar_token), config, map_fn))
+            return start_frame(reader.load_frame(ref.lidar_token), config, map_fn)
+        except PrepError as exc:
+            return exc
+
+    # One frame ahead: frame k+1 is read and its cameras queued before frame k is aligned and
+    # assembled, so a camera pool never waits for this thread. Errors are raised in frame order.
+    started = start(plan.frames[0]) if plan.frames else None
+    for k, ref in enumerate(plan.frames):
+        current, started = started, (start(plan.frames[k + 1]) if k + 1 < len(plan.frames) else None)
+        try:
+            if isinstance(current, PrepError):
+                raise current
+            done.append(finish_frame(current))
             indices.append(plan.first_index + k)
         except PrepError as exc:
             if config.on_error == "fail":

@@ -16,9 +16,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from lcps_prep import arrow_arrays
 from lcps_prep.frame_rows import FrameTables
 from schemas.tables import TABLES, frames_schema
 
@@ -101,6 +103,21 @@ def write_parquet_atomic(path: Path, schema: pa.Schema, row_groups: Sequence[pa.
         _fsync_replace(tmp, path)
 
 
+def _frames_table(row: dict[str, Any]) -> pa.Table:
+    """One frames-table row (FrameTables.frames_row) as a one-row table (arrow_arrays: no pandas probe)."""
+    columns = []
+    for field in frames_schema:
+        value = row[field.name]
+        if field.type == pa.string():
+            columns.append(arrow_arrays.strings([value]))
+        elif isinstance(field.type, pa.FixedSizeListType):
+            columns.append(arrow_arrays.fixed_lists(np.asarray(value, dtype=np.float64).reshape(1, -1)))
+        else:
+            # to_pandas_dtype() is the numpy dtype of the Arrow type (pandas is not imported for it).
+            columns.append(arrow_arrays.numeric(np.array([value], dtype=field.type.to_pandas_dtype())))
+    return pa.Table.from_arrays(columns, schema=frames_schema)
+
+
 def write_shard(out: Path, shard: str, frames: Sequence[FrameTables], frame_indices: Sequence[int], skipped: Sequence[dict]) -> dict[str, Any]:
     """Write a shard's four table files, then its completion record.
 
@@ -116,7 +133,7 @@ def write_shard(out: Path, shard: str, frames: Sequence[FrameTables], frame_indi
     """
     rows = [ft.frames_row(int(i), shard, rg) for rg, (ft, i) in enumerate(zip(frames, frame_indices))]
     per_table = {
-        "frames": [pa.Table.from_pylist([r], schema=frames_schema) for r in rows],
+        "frames": [_frames_table(r) for r in rows],
         "points": [ft.points for ft in frames],
         "alignment": [ft.alignment for ft in frames],
         "cameras": [ft.cameras for ft in frames],

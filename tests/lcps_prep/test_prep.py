@@ -135,3 +135,19 @@ def test_camera_threads_and_overlapped_writes_do_not_change_the_bytes(tmp_path: 
     run_prep(cfg, tmp_path / "t3", workers=1, threads=3, progress=False)
     assert len(one.manifest.shards) == 4  # several shards: writes overlapped with the next shard's frames
     assert folder_bytes(tmp_path / "t1") == folder_bytes(tmp_path / "t3")
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_a_bad_image_one_frame_ahead_is_reported_in_frame_order(tmp_path: Path, fake_nuscenes, threads: int) -> None:
+    # Frames are started one ahead (read, cameras queued) of the frame being assembled; a bad image of
+    # frame s2 must neither stop frame s1 under 'skip' nor be reported out of order.
+    root = fake_nuscenes(scenes=(("scene-0061", 4),))
+    bad = next((root / "samples" / "CAM_BACK").glob("*s2*"))
+    bad.write_bytes(b"not a jpeg")
+    with pytest.raises(PrepError, match=bad.name):
+        run_prep(PrepConfig(root=str(root)), tmp_path / "fail", threads=threads, progress=False)
+    result = run_prep(PrepConfig(root=str(root), on_error="skip", frames_per_shard=2), tmp_path / "skip", threads=threads,
+                      progress=False)
+    assert [s["lidar_token"] for s in result.manifest.skipped] == ["scene-0061-s2-LIDAR_TOP"]
+    assert ShardReader(tmp_path / "skip").frames.column("lidar_token").to_pylist() == [
+        f"scene-0061-s{i}-LIDAR_TOP" for i in (0, 1, 3)]
