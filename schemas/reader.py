@@ -9,7 +9,7 @@ import os
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import pyarrow as pa
@@ -57,7 +57,7 @@ class FrameData:
                 out[name] = None
             elif pa.types.is_fixed_size_list(col.type):
                 out[name] = col.flatten().to_numpy().reshape(t.num_rows, col.type.list_size)
-            elif pa.types.is_string(col.type) or pa.types.is_binary(col.type):
+            elif pa.types.is_string(col.type) or pa.types.is_binary(col.type) or pa.types.is_dictionary(col.type):
                 out[name] = np.asarray(col.to_pylist(), dtype=object)
             else:
                 out[name] = col.to_numpy(zero_copy_only=False)
@@ -90,11 +90,23 @@ class ShardReader:
     Every read verifies the Parquet page checksums (schemas.verify); a corrupt page raises
     CorruptShardError naming the file instead of returning different data. ``verify_pages=False``
     turns that off for frame reads (benchmarks/load_bench.py --checksum-cost measures it).
+
+    ``read_dictionary`` names string columns of the frame tables (e.g. ``("camera",)``) that
+    ``read_table`` returns as dictionary arrays (``dictionary<values=string, indices=int32>``) decoded
+    from the files' dictionary pages: the alignment's per-pair camera names then cost one int32 per
+    pair instead of one string (about 5x faster to read). Same values; the schema is unchanged.
     """
 
-    def __init__(self, folder: str | os.PathLike, max_open_files: int = 32, verify_pages: bool = True) -> None:
+    def __init__(self, folder: str | os.PathLike, max_open_files: int = 32, verify_pages: bool = True,
+                 read_dictionary: Sequence[str] = ()) -> None:
         self.folder = Path(folder)
         self._verify_pages = bool(verify_pages)
+        strings = {f.name for t in _FRAME_TABLES for f in TABLES[t] if f.type == pa.string()}
+        unknown = sorted(set(read_dictionary) - strings)
+        if unknown:
+            raise ValueError(f"read_dictionary: {unknown} are not string columns of the frame tables; "
+                             f"choose from {sorted(strings)}.")
+        self._read_dictionary = tuple(read_dictionary)
         self.manifest: Manifest = read_manifest(self.folder)
         self._max_open = max(1, int(max_open_files))
         self._files: OrderedDict[tuple[str, str], pq.ParquetFile] = OrderedDict()
@@ -120,7 +132,10 @@ class ShardReader:
         schema = table if isinstance(table, pa.Schema) else table.schema
         for f in TABLES[name]:
             got = schema.field(f.name) if f.name in schema.names else None
-            if got is None or got.type != f.type:
+            got_type = None if got is None else got.type
+            if got_type is not None and f.name in self._read_dictionary and pa.types.is_dictionary(got_type):
+                got_type = got_type.value_type  # read as a dictionary of the schema's type (read_dictionary)
+            if got is None or got_type != f.type:
                 found = "missing" if got is None else str(got.type)
                 raise ValueError(
                     f"{self._path(name, shard)}: column {f.name!r} is {found}, schema {f.type} expected; "
@@ -133,7 +148,8 @@ class ShardReader:
         if key in self._files:
             self._files.move_to_end(key)
             return self._files[key]
-        f = open_parquet(self._path(table, shard), self._verify_pages)
+        f = open_parquet(self._path(table, shard), self._verify_pages,
+                         [c for c in self._read_dictionary if c in TABLES[table].names])
         self._checked(f.schema_arrow, table, shard)
         self._files[key] = f
         if len(self._files) > self._max_open:

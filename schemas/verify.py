@@ -18,7 +18,7 @@ from __future__ import annotations
 import hashlib
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -31,9 +31,12 @@ class CorruptShardError(ValueError):
 _FIX = "the file is corrupt or was changed after prep; re-run the same `lcps-prep` command to rewrite it."
 
 
-def open_parquet(path: str | os.PathLike, verify_pages: bool = True) -> pq.ParquetFile:
+def open_parquet(path: str | os.PathLike, verify_pages: bool = True, read_dictionary: Sequence[str] = ()) -> pq.ParquetFile:
     """Open one shard part with page checksum verification on (``verify_pages=False``: off, for
     measuring its cost only).
+
+    ``read_dictionary``: string columns to read as Arrow dictionary arrays, straight from the file's
+    dictionary pages (the writer dictionary-encodes every string column), instead of one string per row.
 
     Raises:
         FileNotFoundError: no such file.
@@ -43,7 +46,7 @@ def open_parquet(path: str | os.PathLike, verify_pages: bool = True) -> pq.Parqu
     if not path.is_file():
         raise FileNotFoundError(f"{path}: shard file missing; re-run the same `lcps-prep` command to rewrite it.")
     try:
-        return pq.ParquetFile(path, page_checksum_verification=verify_pages)
+        return pq.ParquetFile(path, page_checksum_verification=verify_pages, read_dictionary=list(read_dictionary) or None)
     except (pa.ArrowException, OSError) as exc:
         raise CorruptShardError(f"{path}: not a readable Parquet file ({exc}); {_FIX}") from None
 

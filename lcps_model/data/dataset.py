@@ -27,6 +27,11 @@ _PAIR_COLUMNS = ["point_index", "camera", "u", "v"]
 _CAMERA_COLUMNS = ["camera", "width", "height", "image"]
 
 
+def _open_reader(folder: Path) -> ShardReader:
+    """The dataset's reader: camera names read as dictionaries (one int32 per alignment pair, not a string)."""
+    return ShardReader(folder, read_dictionary=("camera",))
+
+
 class ShardDataset(Dataset):
     """Frames of one shard folder.
 
@@ -49,7 +54,7 @@ class ShardDataset(Dataset):
         augment: AugmentConfig | None = None,
     ) -> None:
         self.folder = Path(folder)
-        self._reader: ShardReader | None = ShardReader(self.folder)
+        self._reader: ShardReader | None = _open_reader(self.folder)
         self.manifest: Manifest = self._reader.manifest
         self.labels = LabelMapper.from_classes(self.manifest.classes, where=str(self.folder / "manifest.json"))
         self.load_images = load_images
@@ -79,7 +84,7 @@ class ShardDataset(Dataset):
 
     def _table(self, table: str, index: int, columns: list[str]) -> pa.Table:
         if self._reader is None:
-            self._reader = ShardReader(self.folder)
+            self._reader = _open_reader(self.folder)
         return self._reader.read_table(table, index, columns=columns)
 
     def __getitem__(self, key: int | tuple[int, int]) -> FrameSample:
@@ -119,8 +124,11 @@ class ShardDataset(Dataset):
         if self.load_alignment:
             pairs = self._table("alignment", index, _PAIR_COLUMNS)
             pair_point = pairs.column("point_index").to_numpy().astype(np.int64)
-            # Dictionary-encode the per-pair camera names so only the few distinct names are looked up.
-            cams_enc = pairs.column("camera").combine_chunks().dictionary_encode()
+            # The per-pair camera names come as a dictionary (_open_reader), so only the few distinct
+            # names are looked up; a reader opened otherwise gives strings, encoded here.
+            cams_enc = pairs.column("camera").combine_chunks()
+            if not pa.types.is_dictionary(cams_enc.type):
+                cams_enc = cams_enc.dictionary_encode()
             slot_of_code = np.asarray(self._slots(cams_enc.dictionary.to_pylist(), where), dtype=np.int64)
             pair_camera = slot_of_code[cams_enc.indices.to_numpy(zero_copy_only=False)]
             pair_uv = np.stack([pairs.column("u").to_numpy(), pairs.column("v").to_numpy()], axis=1).astype(np.float32)

@@ -11,6 +11,7 @@ from lcps_model.data.dataset import ShardDataset
 from lcps_model.data.labels import LabelError, LabelMapper
 from lcps_model.data.testing import write_tiny_shards
 from schemas.classes import nuscenes_class_info, semantickitti_class_info
+from schemas.reader import ShardReader
 
 
 def test_nuscenes_labels_hand_computed():
@@ -61,6 +62,10 @@ def test_dataset_reads_one_frame_by_row_group(tmp_path):
     np.testing.assert_array_equal(s.sem.numpy(), expected)
     align = pq.ParquetFile(folder / "alignment" / "part-00001.parquet").read_row_group(1)
     np.testing.assert_array_equal(s.pair_point.numpy(), align.column("point_index").to_numpy())
+    slot = {name: k for k, name in enumerate(ds.manifest.cameras)}
+    assert s.pair_camera.tolist() == [slot[c] for c in align.column("camera").to_pylist()]  # read as a dictionary
+    ds._reader = ShardReader(folder)  # a reader giving plain strings: the same slots
+    assert torch.equal(ds[3].pair_camera, s.pair_camera)
     assert s.images.shape == (6, 3, 36, 64) and s.images.dtype == torch.uint8
     assert s.camera_size.tolist() == [[160, 90]] * 6 and bool(s.camera_valid.all())
     # thing points get their panoptic value as instance id, stuff points 0
