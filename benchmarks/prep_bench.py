@@ -11,7 +11,9 @@ of ``--frames`` keyframes written by benchmarks/nuscenes_meta.py around the real
 the per-frame floor measured on the same frames in the same run (six reduced-size JPEG decodes, six
 640x360 encodes, the projection; target: end to end <= 1.5x the floor) and the emulated official
 online path (load_bench.OnlineDataset: devkit projection chain, six full-size decodes and resizes;
-target >= 2.5x faster). Wall time is what a user waits for; on a machine shared with other jobs it
+target >= 2.5x faster). Printed beside them, as they are not in the floor: the INTER_AREA resize
+(half-size decode -> 640x360) that the stored bytes need, and the start-up every run pays (the
+interpreter and the imports of the CLI's stack, timed in a child process). Wall time is what a user waits for; on a machine shared with other jobs it
 is noisy, so CPU seconds are printed too.
 
 Trainval (``--trainval DIR``): metadata of v1.0-trainval size (written into DIR by nuscenes_meta.py
@@ -138,7 +140,7 @@ def floor_ms(reader: NuScenesReader, tokens: list[str], config: PrepConfig) -> d
     from lcps_prep.images import read_image_bgr, stored_size
 
     t = {"decode": 0.0, "encode": 0.0, "project": 0.0}
-    cpu = 0.0
+    cpu = resize = 0.0
     for token in tokens:
         frame = reader.load_frame(token)
         c0 = time.process_time()
@@ -154,10 +156,12 @@ def floor_ms(reader: NuScenesReader, tokens: list[str], config: PrepConfig) -> d
         align_frame(frame, config)
         t4 = time.perf_counter()
         cpu += time.process_time() - c0 - (c2 - c1)  # the resize is not part of the floor
+        resize += t2 - t1
         t["decode"] += t1 - t0
         t["encode"] += t3 - t2
         t["project"] += t4 - t3
-    return {**{k: 1000.0 * v / len(tokens) for k, v in t.items()}, "cpu": 1000.0 * cpu / len(tokens)}
+    return {**{k: 1000.0 * v / len(tokens) for k, v in t.items()}, "cpu": 1000.0 * cpu / len(tokens),
+            "resize": 1000.0 * resize / len(tokens)}
 
 
 def end_to_end(work: Path, frames: int, threads: int | None) -> None:
@@ -176,8 +180,11 @@ def end_to_end(work: Path, frames: int, threads: int | None) -> None:
 
     chosen = threads if threads is not None else default_threads()
     cli = run_child(_prep_command(root, scene, work / "e2e_out", threads))
+    # What every run pays before its first frame: the interpreter and the imports of the CLI's stack.
+    start_up = run_child([sys.executable, "-c", "import cli.prep, typer._adapters, lcps_prep.prep, lcps_prep.nuscenes, pyarrow.parquet"])
     parts = floor_ms(reader, tokens, config)
     floor_cpu = parts.pop("cpu")
+    resize = parts.pop("resize")
     floor = sum(parts.values())
     online = OnlineDataset(root, "v1.0-trainval", tokens)
     c0, t0 = time.process_time(), time.perf_counter()
@@ -191,6 +198,9 @@ def end_to_end(work: Path, frames: int, threads: int | None) -> None:
           f"{wall:.1f} ms/frame wall ({1000.0 / wall:.1f} frames/s), {cpu:.1f} ms/frame CPU")
     print("floor on the same frames: " + "  ".join(f"{k} {v:.1f} ms" for k, v in parts.items())
           + f"  = {floor:.1f} ms/frame wall, {floor_cpu:.1f} ms/frame CPU")
+    print(f"not in the floor: the INTER_AREA resize of the half-size decodes to 640x360 that the stored bytes need, "
+          f"{resize:.1f} ms/frame (floor + resize {floor + resize:.1f} ms); start-up (interpreter + imports) "
+          f"{1000.0 * start_up['wall']:.0f} ms wall = {1000.0 * start_up['wall'] / frames:.1f} ms/frame over {frames} frames")
     print(f"emulated official online path on the same frames: {official:.1f} ms/frame wall, {official_cpu:.1f} ms/frame CPU")
     print(f"end to end / floor: {wall / floor:.2f}x wall, {cpu / floor_cpu:.2f}x CPU (target <= 1.5x): "
           f"{'ok' if wall <= 1.5 * floor else 'MISSED'}; official / end to end: {official / wall:.2f}x wall, "
