@@ -9,17 +9,24 @@ so a 2-thread step on 2 busy cores runs many times slower than a 1-thread step. 
             = usable CPUs - busy CPUs - worker processes   (at least 1)
 
 where usable CPUs come from ``os.sched_getaffinity`` (a container's or taskset's limit, not the
-host's core count), busy CPUs are the 1-minute load average of the other jobs (rounded down), and the
-worker processes (DataLoader workers, prep workers) each hold a core of their own.
+host's core count), busy CPUs are the tasks of other jobs running now, and the worker processes
+(DataLoader workers, prep workers) each hold a core of their own.
+
+"Running now" is the kernel's count of runnable tasks (``/proc/loadavg``'s fourth field), less this
+process, the median of a few samples a millisecond apart. The 1-minute load average (the fallback
+where /proc is absent) lags by about a minute both ways: a job that has just started does not show
+yet, and the workers of the command before (``make demo``'s prep, say) still count as busy after
+they have exited, which would leave the next command one thread on an idle machine.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import time
 
 THREADS_HELP = ("intra-op threads of this process (torch / OpenCV / Arrow); default: usable CPUs minus busy ones "
-                "(load average) minus worker processes, at least 1 (OMP_NUM_THREADS when set).")
+                "(tasks of other jobs running now) minus worker processes, at least 1 (OMP_NUM_THREADS when set).")
 
 
 def usable_cpus() -> int:
@@ -30,8 +37,27 @@ def usable_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def running_others(path: str = "/proc/loadavg", samples: int = 5, interval_s: float = 0.001) -> int | None:
+    """Runnable tasks of other processes now: the median over ``samples`` reads of ``path``'s running
+    count (fourth field ``R/T``, which counts this process too), less one; None where unreadable."""
+    counts = []
+    for k in range(samples):
+        try:
+            with open(path) as f:
+                counts.append(int(f.read().split()[3].split("/")[0]) - 1)
+        except (OSError, IndexError, ValueError):
+            return None
+        if k + 1 < samples:
+            time.sleep(interval_s)
+    return max(0, sorted(counts)[len(counts) // 2])
+
+
 def busy_cpus() -> int:
-    """CPUs kept busy by other jobs now: the 1-minute load average rounded down (0 where unavailable)."""
+    """CPUs kept busy by other jobs now: ``running_others()``, else the 1-minute load average rounded
+    down (0 where neither is available)."""
+    now = running_others()
+    if now is not None:
+        return now
     try:
         return int(math.floor(os.getloadavg()[0]))
     except (AttributeError, OSError):
@@ -95,4 +121,4 @@ def apply_threads(threads: int, torch: bool = True) -> int:
     return threads
 
 
-__all__ = ["THREADS_HELP", "usable_cpus", "busy_cpus", "default_threads", "resolve_threads", "apply_threads"]
+__all__ = ["THREADS_HELP", "usable_cpus", "running_others", "busy_cpus", "default_threads", "resolve_threads", "apply_threads"]

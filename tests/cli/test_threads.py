@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cli.threads import apply_threads, default_threads, resolve_threads
+from cli.threads import apply_threads, default_threads, resolve_threads, running_others
 
 
 @pytest.fixture(autouse=True)
@@ -21,6 +21,17 @@ def _no_omp_env(monkeypatch: pytest.MonkeyPatch) -> None:
 ])
 def test_default_threads_counts_busy_cpus_and_workers(cpus: int, busy: int, workers: int, expected: int) -> None:
     assert default_threads(workers, cpus=cpus, busy=busy) == expected
+
+
+def test_running_others_reads_the_instant_count_not_the_lagging_average(tmp_path) -> None:
+    loadavg = tmp_path / "loadavg"
+    loadavg.write_text("0.02 0.10 0.30 3/412 9876\n")  # averages near 0, but 3 tasks running now (this one included)
+    assert running_others(str(loadavg), samples=3, interval_s=0.0) == 2
+    loadavg.write_text("4.80 3.10 1.20 1/412 9876\n")  # the last command's workers are still in the average
+    assert running_others(str(loadavg), samples=1) == 0
+    loadavg.write_text("garbage\n")
+    assert running_others(str(loadavg)) is None
+    assert running_others(str(tmp_path / "absent")) is None
 
 
 def test_omp_num_threads_wins_over_the_estimate(monkeypatch: pytest.MonkeyPatch) -> None:
