@@ -22,7 +22,7 @@ when absent; ``--trainval-scenes`` for a smaller one); times the emulated devkit
 prep under 0.15x the devkit load's time, memory no larger than before, about 0.1x the devkit's).
 
     python benchmarks/prep_bench.py [--frames 32] [--workers 1 2]
-    python benchmarks/prep_bench.py --e2e --frames 40
+    python benchmarks/prep_bench.py --e2e --frames 40 [--runs 3] [--threads N]
     python benchmarks/prep_bench.py --trainval /tmp/trainval
 """
 
@@ -164,8 +164,12 @@ def floor_ms(reader: NuScenesReader, tokens: list[str], config: PrepConfig) -> d
             "resize": 1000.0 * resize / len(tokens)}
 
 
-def end_to_end(work: Path, frames: int, threads: int | None) -> None:
-    """The CLI on one generated scene of ``frames`` real keyframes vs the floor and the official path, same frames."""
+def end_to_end(work: Path, frames: int, threads: int | None, runs: int = 3) -> None:
+    """The CLI on one generated scene of ``frames`` real keyframes vs the floor and the official path, same frames.
+
+    ``runs`` rounds, each: the CLI into a fresh folder, the start-up alone, the floor, the official path
+    (so the three see the same machine moments); medians are printed, with each round's ratios.
+    """
     from load_bench import OnlineDataset
     from nuscenes_meta import write_metadata
 
@@ -179,32 +183,44 @@ def end_to_end(work: Path, frames: int, threads: int | None) -> None:
     from cli.threads import default_threads
 
     chosen = threads if threads is not None else default_threads()
-    cli = run_child(_prep_command(root, scene, work / "e2e_out", threads))
-    # What every run pays before its first frame: the interpreter and the imports of the CLI's stack.
-    start_up = run_child([sys.executable, "-c", "import cli.prep, typer._adapters, lcps_prep.prep, lcps_prep.nuscenes, pyarrow.parquet"])
-    parts = floor_ms(reader, tokens, config)
-    floor_cpu = parts.pop("cpu")
-    resize = parts.pop("resize")
-    floor = sum(parts.values())
     online = OnlineDataset(root, "v1.0-trainval", tokens)
-    c0, t0 = time.process_time(), time.perf_counter()
-    for i in range(len(online)):
-        online[i]
-    official = 1000.0 * (time.perf_counter() - t0) / len(online)
-    official_cpu = 1000.0 * (time.process_time() - c0) / len(online)
-    wall, cpu = 1000.0 * cli["wall"] / frames, 1000.0 * cli["cpu"] / frames
+    rounds: list[dict[str, float]] = []
+    for r in range(runs):
+        out = work / f"e2e_out{r}"
+        cli = run_child(_prep_command(root, scene, out, threads))
+        shutil.rmtree(out, ignore_errors=True)
+        # What every run pays before its first frame: the interpreter and the imports of the CLI's stack.
+        start_up = run_child([sys.executable, "-c", "import cli.prep, typer._adapters, lcps_prep.prep, lcps_prep.nuscenes, pyarrow.parquet"])
+        parts = floor_ms(reader, tokens, config)
+        c0, t0 = time.process_time(), time.perf_counter()
+        for i in range(len(online)):
+            online[i]
+        rounds.append({
+            "wall": 1000.0 * cli["wall"] / frames, "cpu": 1000.0 * cli["cpu"] / frames,
+            "start_up": 1000.0 * start_up["wall"], "decode": parts["decode"], "encode": parts["encode"],
+            "project": parts["project"], "resize": parts["resize"], "floor_cpu": parts["cpu"],
+            "floor": parts["decode"] + parts["encode"] + parts["project"],
+            "official": 1000.0 * (time.perf_counter() - t0) / len(online),
+            "official_cpu": 1000.0 * (time.process_time() - c0) / len(online),
+        })
+    m = {k: float(np.median([x[k] for x in rounds])) for k in rounds[0]}
+
+    def per_round(num: str, den: str) -> str:
+        return ", ".join(f"{x[num] / x[den]:.2f}" for x in rounds)
+
     print(f"end to end, {frames} real keyframes (one scene), lcps-prep nuscenes --workers 1 "
-          f"({'--threads ' + str(threads) if threads is not None else f'default threads, about {chosen}'}), start-up included: "
-          f"{wall:.1f} ms/frame wall ({1000.0 / wall:.1f} frames/s), {cpu:.1f} ms/frame CPU")
-    print("floor on the same frames: " + "  ".join(f"{k} {v:.1f} ms" for k, v in parts.items())
-          + f"  = {floor:.1f} ms/frame wall, {floor_cpu:.1f} ms/frame CPU")
+          f"({'--threads ' + str(threads) if threads is not None else f'default threads, about {chosen}'}), start-up included, "
+          f"median of {runs} rounds: {m['wall']:.1f} ms/frame wall ({1000.0 / m['wall']:.1f} frames/s), {m['cpu']:.1f} ms/frame CPU")
+    print(f"floor on the same frames: decode {m['decode']:.1f} ms  encode {m['encode']:.1f} ms  project {m['project']:.1f} ms"
+          f"  = {m['floor']:.1f} ms/frame wall, {m['floor_cpu']:.1f} ms/frame CPU")
     print(f"not in the floor: the INTER_AREA resize of the half-size decodes to 640x360 that the stored bytes need, "
-          f"{resize:.1f} ms/frame (floor + resize {floor + resize:.1f} ms); start-up (interpreter + imports) "
-          f"{1000.0 * start_up['wall']:.0f} ms wall = {1000.0 * start_up['wall'] / frames:.1f} ms/frame over {frames} frames")
-    print(f"emulated official online path on the same frames: {official:.1f} ms/frame wall, {official_cpu:.1f} ms/frame CPU")
-    print(f"end to end / floor: {wall / floor:.2f}x wall, {cpu / floor_cpu:.2f}x CPU (target <= 1.5x): "
-          f"{'ok' if wall <= 1.5 * floor else 'MISSED'}; official / end to end: {official / wall:.2f}x wall, "
-          f"{official_cpu / cpu:.2f}x CPU (target >= 2.5x): {'ok' if official >= 2.5 * wall else 'MISSED'}")
+          f"{m['resize']:.1f} ms/frame (floor + resize {m['floor'] + m['resize']:.1f} ms); start-up (interpreter + imports) "
+          f"{m['start_up']:.0f} ms wall = {m['start_up'] / frames:.1f} ms/frame over {frames} frames")
+    print(f"emulated official online path on the same frames: {m['official']:.1f} ms/frame wall, {m['official_cpu']:.1f} ms/frame CPU")
+    print(f"end to end / floor: {m['wall'] / m['floor']:.2f}x wall (rounds: {per_round('wall', 'floor')}), {m['cpu'] / m['floor_cpu']:.2f}x CPU (target <= 1.5x): "
+          f"{'ok' if m['wall'] <= 1.5 * m['floor'] else 'MISSED'}; official / end to end: {m['official'] / m['wall']:.2f}x wall "
+          f"(rounds: {per_round('official', 'wall')}), {m['official_cpu'] / m['cpu']:.2f}x CPU (target >= 2.5x): "
+          f"{'ok' if m['official'] >= 2.5 * m['wall'] else 'MISSED'}")
 
 
 def trainval(folder: Path, scenes: int, work: Path) -> None:
@@ -245,12 +261,13 @@ def main() -> None:
     parser.add_argument("--trainval", type=Path, default=None, help="trainval-size metadata folder (written when absent; only that).")
     parser.add_argument("--trainval-scenes", type=int, default=850)
     parser.add_argument("--threads", type=int, default=None, help="--e2e: lcps-prep --threads (default: its own choice).")
+    parser.add_argument("--runs", type=int, default=3, help="--e2e: rounds (CLI, start-up, floor, official path), medians printed.")
     args = parser.parse_args()
     if args.e2e or args.trainval is not None:
         work = Path(tempfile.mkdtemp(prefix="lcps_prep_bench_"))
         try:
             if args.e2e:
-                end_to_end(work, args.frames, args.threads)
+                end_to_end(work, args.frames, args.threads, max(1, args.runs))
             if args.trainval is not None:
                 trainval(args.trainval, args.trainval_scenes, work)
         finally:
