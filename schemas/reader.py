@@ -9,7 +9,7 @@ import os
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pyarrow as pa
@@ -91,22 +91,25 @@ class ShardReader:
     CorruptShardError naming the file instead of returning different data. ``verify_pages=False``
     turns that off for frame reads (benchmarks/load_bench.py --checksum-cost measures it).
 
-    ``read_dictionary`` names string columns of the frame tables (e.g. ``("camera",)``) that
-    ``read_table`` returns as dictionary arrays (``dictionary<values=string, indices=int32>``) decoded
-    from the files' dictionary pages: the alignment's per-pair camera names then cost one int32 per
-    pair instead of one string (about 5x faster to read). Same values; the schema is unchanged.
+    ``read_dictionary`` maps a frame table to string columns of it (e.g. ``{"alignment": ("camera",)}``)
+    that ``read_table`` returns as dictionary arrays (``dictionary<values=string, indices=int32>``)
+    decoded from the files' dictionary pages: the alignment's per-pair camera names then cost one int32
+    per pair instead of one string (about 5x faster to read; on a table of a few rows it costs a
+    little more). Same values; the schema is unchanged.
     """
 
     def __init__(self, folder: str | os.PathLike, max_open_files: int = 32, verify_pages: bool = True,
-                 read_dictionary: Sequence[str] = ()) -> None:
+                 read_dictionary: Mapping[str, Sequence[str]] | None = None) -> None:
         self.folder = Path(folder)
         self._verify_pages = bool(verify_pages)
-        strings = {f.name for t in _FRAME_TABLES for f in TABLES[t] if f.type == pa.string()}
-        unknown = sorted(set(read_dictionary) - strings)
-        if unknown:
-            raise ValueError(f"read_dictionary: {unknown} are not string columns of the frame tables; "
-                             f"choose from {sorted(strings)}.")
-        self._read_dictionary = tuple(read_dictionary)
+        self._read_dictionary: dict[str, tuple[str, ...]] = {}
+        for table, columns in (read_dictionary or {}).items():
+            strings = [f.name for f in TABLES[table] if f.type == pa.string()] if table in _FRAME_TABLES else []
+            unknown = sorted(set(columns) - set(strings))
+            if table not in _FRAME_TABLES or unknown:
+                raise ValueError(f"read_dictionary: {table!r} {unknown or ''} is not a frame table with those string columns; "
+                                 f"frame tables: {_FRAME_TABLES}, string columns of {table!r}: {strings}.")
+            self._read_dictionary[table] = tuple(columns)
         self.manifest: Manifest = read_manifest(self.folder)
         self._max_open = max(1, int(max_open_files))
         self._files: OrderedDict[tuple[str, str], pq.ParquetFile] = OrderedDict()
@@ -133,7 +136,7 @@ class ShardReader:
         for f in TABLES[name]:
             got = schema.field(f.name) if f.name in schema.names else None
             got_type = None if got is None else got.type
-            if got_type is not None and f.name in self._read_dictionary and pa.types.is_dictionary(got_type):
+            if got_type is not None and f.name in self._read_dictionary.get(name, ()) and pa.types.is_dictionary(got_type):
                 got_type = got_type.value_type  # read as a dictionary of the schema's type (read_dictionary)
             if got is None or got_type != f.type:
                 found = "missing" if got is None else str(got.type)
@@ -148,8 +151,7 @@ class ShardReader:
         if key in self._files:
             self._files.move_to_end(key)
             return self._files[key]
-        f = open_parquet(self._path(table, shard), self._verify_pages,
-                         [c for c in self._read_dictionary if c in TABLES[table].names])
+        f = open_parquet(self._path(table, shard), self._verify_pages, self._read_dictionary.get(table, ()))
         self._checked(f.schema_arrow, table, shard)
         self._files[key] = f
         if len(self._files) > self._max_open:

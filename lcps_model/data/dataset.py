@@ -29,7 +29,7 @@ _CAMERA_COLUMNS = ["camera", "width", "height", "image"]
 
 def _open_reader(folder: Path) -> ShardReader:
     """The dataset's reader: camera names read as dictionaries (one int32 per alignment pair, not a string)."""
-    return ShardReader(folder, read_dictionary=("camera",))
+    return ShardReader(folder, read_dictionary={"alignment": ("camera",)})
 
 
 class ShardDataset(Dataset):

@@ -125,14 +125,18 @@ def test_bad_keys_name_the_folder(tmp_path: Path) -> None:
 
 def test_read_dictionary_gives_the_same_values_and_refuses_other_columns(tmp_path: Path) -> None:
     write_folder(tmp_path, labels=True)
-    plain, coded = ShardReader(tmp_path), ShardReader(tmp_path, read_dictionary=("camera",))
+    plain = ShardReader(tmp_path)
+    coded = ShardReader(tmp_path, read_dictionary={"alignment": ("camera", "lidar_token"), "cameras": ("camera",)})
     for i in range(len(plain)):
         for table in ("alignment", "cameras"):
             a, b = plain.read_table(table, i), coded.read_table(table, i)
             assert pa.types.is_string(a.column("camera").type) and pa.types.is_dictionary(b.column("camera").type)
             assert b.column("camera").to_pylist() == a.column("camera").to_pylist()
-            assert b.drop_columns(["camera"]).equals(a.drop_columns(["camera"]))
+            assert b.drop_columns(["camera", "lidar_token"]).equals(a.drop_columns(["camera", "lidar_token"]))
         assert coded.frame(i).arrays("alignment")["camera"].tolist() == plain.frame(i).arrays("alignment")["camera"].tolist()
+        assert pa.types.is_string(coded.read_table("points", i).column("lidar_token").type)  # other tables as stored
     assert coded.read_table("alignment", 0).column("camera").to_pylist()[:1] == ["CAM_FRONT"]
-    with pytest.raises(ValueError, match=r"\['u'\] are not string columns"):
-        ShardReader(tmp_path, read_dictionary=("u",))
+    with pytest.raises(ValueError, match=r"'alignment' \['u'\] is not a frame table with those string columns"):
+        ShardReader(tmp_path, read_dictionary={"alignment": ("u",)})
+    with pytest.raises(ValueError, match="'frames' .*is not a frame table"):
+        ShardReader(tmp_path, read_dictionary={"frames": ("shard",)})
