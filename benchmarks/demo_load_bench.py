@@ -9,7 +9,9 @@ temporary folder three ways:
    the thread policy (skipped with --no-default-policy).
 
 Target (the issue): loaded within 2x of quiet. On a machine shared with other jobs the quiet run
-is not quiet; the script prints the load average before each run so that the figures can be read.
+is not quiet; the script prints the load average before each run so that the figures can be read,
+and the seconds of each demo command in each run (make's SHELL set to a shell that times every
+recipe line), so that one can see which command degrades.
 
     .venv/bin/python benchmarks/demo_load_bench.py [--steps 120] [--no-default-policy]
 """
@@ -35,29 +37,66 @@ from cli.threads import usable_cpus  # noqa: E402
 _BUSY_LOOP = "import os\nparent = os.getppid()\nwhile os.getppid() == parent:\n    for _ in range(1_000_000):\n        pass\n"
 
 
-def run_demo(out: Path, steps: int, env: dict[str, str]) -> float:
-    """Seconds of ``make demo`` into ``out`` (raises CalledProcessError with its output on failure)."""
+# make runs every recipe line as ``$(SHELL) -c LINE``; this shell times each line into $LCPS_PHASE_LOG.
+_TIMING_SHELL = """#!/bin/bash
+start=$EPOCHREALTIME
+/bin/sh "$@"
+rc=$?
+printf '%s %s\\t%s\\n' "$start" "$EPOCHREALTIME" "$2" >> "$LCPS_PHASE_LOG"
+exit $rc
+"""
+
+
+def _phase(line: str) -> str:
+    """A short name for a recipe line: the command and its sub-command (``lcps-prep nuscenes``)."""
+    words = [w.rsplit("/", 1)[-1] for w in line.split()]
+    return " ".join(words[:2]) if words and words[0].startswith("lcps-") else (words[0] if words else "")
+
+
+def run_demo(out: Path, steps: int, env: dict[str, str]) -> tuple[float, list[tuple[str, float]]]:
+    """Seconds of ``make demo`` into ``out`` and of each of its commands (exits with its output on failure)."""
+    shell, log = out.parent / f".{out.name}_shell.sh", out.parent / f".{out.name}_phases.log"
+    shell.write_text(_TIMING_SHELL)
+    shell.chmod(0o755)
+    log.unlink(missing_ok=True)
     start = time.perf_counter()
-    proc = subprocess.run(["make", "-s", "-C", str(REPO), "demo", f"DEMO_DIR={out}", f"DEMO_STEPS={steps}"],
-                          env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.run(["make", "-s", "-C", str(REPO), "demo", f"DEMO_DIR={out}", f"DEMO_STEPS={steps}", f"SHELL={shell}"],
+                          env={**env, "LCPS_PHASE_LOG": str(log)}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     if proc.returncode != 0:
         raise SystemExit(f"make demo failed (exit {proc.returncode}):\n{proc.stdout[-4000:]}")
-    return time.perf_counter() - start
+    seconds = time.perf_counter() - start
+    phases = []
+    for row in log.read_text().splitlines() if log.is_file() else []:
+        times, _, line = row.partition("\t")
+        t0, t1 = (float(t) for t in times.split())
+        if _phase(line) not in ("rm", "echo", "true", ""):
+            phases.append((_phase(line), t1 - t0))
+    return seconds, phases
 
 
-def timed(label: str, out: Path, steps: int, env: dict[str, str], competitor: bool) -> float:
+def timed(label: str, out: Path, steps: int, env: dict[str, str], competitor: bool) -> tuple[float, list[tuple[str, float]]]:
     hog = subprocess.Popen([sys.executable, "-c", _BUSY_LOOP]) if competitor else None
     try:
         if hog is not None:
             time.sleep(2.0)  # let it register in the load average's first samples
         load = os.getloadavg()[0]
-        seconds = run_demo(out, steps, env)
+        seconds, phases = run_demo(out, steps, env)
     finally:
         if hog is not None:
             hog.kill()
             hog.wait()
     print(f"{label:<44} {seconds:8.1f} s   (load average at start {load:.2f})", flush=True)
-    return seconds
+    return seconds, phases
+
+
+def print_phases(runs: dict[str, list[tuple[str, float]]]) -> None:
+    """Seconds of each demo command per run, and each run's ratio to the first (where the time goes)."""
+    names = list(runs)
+    first = runs[names[0]]
+    print(f"{'command':<22}" + "".join(f"{n:>16}" for n in names) + "".join(f"{n + ' / ' + names[0]:>22}" for n in names[1:]))
+    for k, (phase, base) in enumerate(first):
+        row = [runs[n][k][1] if k < len(runs[n]) else float("nan") for n in names]
+        print(f"{phase:<22}" + "".join(f"{v:14.1f} s" for v in row) + "".join(f"{v / base:21.2f}x" for v in row[1:]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,13 +110,16 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(tempfile.mkdtemp(prefix="lcps_demo_load_"))
     print(f"make demo, DEMO_STEPS={args.steps}, {usable_cpus()} usable CPUs, competitor: one Python busy loop")
     try:
-        quiet = timed("quiet (thread policy)", work / "quiet", args.steps, base_env, competitor=False)
-        loaded = timed("1 competing process (thread policy)", work / "loaded", args.steps, base_env, competitor=True)
+        quiet, quiet_phases = timed("quiet (thread policy)", work / "quiet", args.steps, base_env, competitor=False)
+        loaded, loaded_phases = timed("1 competing process (thread policy)", work / "loaded", args.steps, base_env, competitor=True)
         print(f"loaded / quiet = {loaded / quiet:.2f}x (target <= 2x): {'ok' if loaded <= 2 * quiet else 'MISSED'}")
+        phases = {"quiet": quiet_phases, "loaded": loaded_phases}
         if args.default_policy:
             env = {**base_env, "OMP_NUM_THREADS": str(usable_cpus())}
-            old = timed(f"1 competing process (OMP_NUM_THREADS={usable_cpus()})", work / "old", args.steps, env, competitor=True)
+            old, phases["torch default"] = timed(f"1 competing process (OMP_NUM_THREADS={usable_cpus()})", work / "old",
+                                                 args.steps, env, competitor=True)
             print(f"default policy loaded / quiet = {old / quiet:.2f}x")
+        print_phases(phases)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0
