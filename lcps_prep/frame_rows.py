@@ -88,9 +88,9 @@ def check_frame(frame: LidarFrame) -> None:
         got = f"{pts.dtype} {pts.shape}" if isinstance(pts, np.ndarray) else type(pts).__name__
         raise PrepError(f"frame {frame.lidar_token}: points must be (N, 5) float32 x,y,z,intensity,ring; got {got}.")
     n = pts.shape[0]
-    bad = ~np.isfinite(pts[:, :4]).all(axis=1)
-    if bad.any():
-        rows = np.flatnonzero(bad)
+    finite = np.isfinite(pts[:, :4])
+    if not finite.all():  # one flat reduction; the per-row one (4x slower) only to name the rows
+        rows = np.flatnonzero(~finite.all(axis=1))
         raise PrepError(f"frame {frame.lidar_token} (scene {frame.scene_name}): {rows.size} point(s) with NaN/inf "
                         f"coordinates or intensity (rows {rows[:5].tolist()}); the scan file is damaged. "
                         f"--on-error skip skips the frame and records why.")

@@ -242,8 +242,6 @@ class NuScenesReader:
         sd_path = self._paths["sample_data"]
         if lidar_token not in self._sd:
             self._load_samples(None)  # a token not from keyframes(): read every keyframe once
-        if lidar_token not in self._sd:
-            self._load_samples(None)  # a token not from keyframes(): read every keyframe once
         sd = self._sd.get(lidar_token)
         if sd is None or self._channel_of_calib[sd["calibrated_sensor_token"]] != LIDAR_CHANNEL:
             what = "is not a keyframe sample_data token" if sd is None else \
