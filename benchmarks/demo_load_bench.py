@@ -49,8 +49,13 @@ exit $rc
 
 def _phase(line: str) -> str:
     """A short name for a recipe line: the command and its sub-command (``lcps-prep nuscenes``)."""
-    words = [w.rsplit("/", 1)[-1] for w in line.split()]
-    return " ".join(words[:2]) if words and words[0].startswith("lcps-") else (words[0] if words else "")
+    words = line.split()
+    if not words:
+        return ""
+    command = words[0].rsplit("/", 1)[-1]
+    sub = words[1] if len(words) > 1 and command.startswith("lcps-") and not words[1].startswith("-") and "/" not in words[1] \
+        and "." not in words[1] else ""
+    return f"{command} {sub}".strip()
 
 
 def run_demo(out: Path, steps: int, env: dict[str, str]) -> tuple[float, list[tuple[str, float]]]:
