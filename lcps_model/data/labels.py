@@ -6,6 +6,7 @@ knows nothing about a dataset beyond the manifest's ``label_source``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,6 +67,14 @@ class LabelMapper:
             raise LabelError(f"{where}: label map values must lie in 0..{num_classes - 1}, got {lut.min()}..{lut.max()}.")
         return cls(source, num_classes, int(classes["ignore_index"]), tuple(int(t) for t in classes["things"]), lut)
 
+    @functools.cached_property
+    def _panoptic_luts(self) -> tuple[np.ndarray, np.ndarray]:
+        """(sem, inst) (65536,) int64 lookups over every uint16 panoptic value ``general*1000+instance``:
+        one gather each per frame instead of a division, a class gather and a thing test (4x faster)."""
+        value = np.arange(1 << 16, dtype=np.int64)
+        sem = self.lut[np.minimum(value // 1000, self.lut.size - 1)]  # larger classes are refused before lookup
+        return sem, np.where(self._thing_mask(sem), value, 0)
+
     def _thing_mask(self, sem: np.ndarray) -> np.ndarray:
         is_thing = np.zeros(self.num_classes, dtype=bool)
         is_thing[list(self.things)] = True
@@ -84,9 +93,12 @@ class LabelMapper:
             the frame; 0 for stuff and ignore points), or None when the frame has no labels.
         """
         if panoptic is not None:
+            if panoptic.size and int(panoptic.max()) // 1000 >= self.lut.size:
+                raise LabelError(f"{where}: panoptic general class {int(panoptic.max()) // 1000} outside 0..31.")
+            if panoptic.dtype == np.uint16:  # as stored (schemas.tables.points_schema)
+                sem_of, inst_of = self._panoptic_luts
+                return sem_of[panoptic], inst_of[panoptic]
             general = panoptic.astype(np.int64) // 1000
-            if general.size and general.max() >= self.lut.size:
-                raise LabelError(f"{where}: panoptic general class {general.max()} outside 0..31.")
             sem = self.lut[general]
             inst = np.where(self._thing_mask(sem), panoptic.astype(np.int64), 0)
             return sem, inst

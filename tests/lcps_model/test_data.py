@@ -24,6 +24,16 @@ def test_nuscenes_labels_hand_computed():
     assert sem.dtype == np.int64 and inst.dtype == np.int64
 
 
+def test_nuscenes_lookup_tables_equal_the_arithmetic_for_every_stored_value():
+    mapper = LabelMapper.from_classes(nuscenes_class_info())
+    every = np.arange(32000, dtype=np.uint16)  # every panoptic value with a general class 0..31
+    by_table = mapper.map_nuscenes(every, None, "t")  # uint16 as stored: the (65536,) lookups
+    by_arithmetic = mapper.map_nuscenes(every.astype(np.int32), None, "t")
+    assert all(np.array_equal(a, b) and a.dtype == np.int64 for a, b in zip(by_table, by_arithmetic))
+    with pytest.raises(LabelError, match="general class 32 outside 0..31"):
+        mapper.map_nuscenes(np.array([5, 32001], dtype=np.uint16), None, "t")
+
+
 def test_nuscenes_lidarseg_fallback_has_no_instances():
     mapper = LabelMapper.from_classes(nuscenes_class_info())
     sem, inst = mapper.map_nuscenes(None, np.array([17, 30, 9], dtype=np.uint8), "t")
