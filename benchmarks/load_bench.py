@@ -156,6 +156,7 @@ def checksum_cost(shards: Path, repeat: int) -> None:
     time per mode is summed.
     Prints both rates and the cost of verification in percent (issue target: under 5 %).
     """
+    from lcps_model.data.dataset import READ_DICTIONARY
     from schemas.reader import ShardReader
 
     readers = {v: ShardReader(shards, verify_pages=v) for v in (False, True)}
@@ -163,7 +164,8 @@ def checksum_cost(shards: Path, repeat: int) -> None:
     for images in (False, True):
         for v in (False, True):
             datasets[images, v] = ShardDataset(shards, load_images=images)
-            datasets[images, v]._reader = ShardReader(shards, verify_pages=v)  # the training read path, switch flipped
+            # the training read path, switch flipped
+            datasets[images, v]._reader = ShardReader(shards, verify_pages=v, read_dictionary=READ_DICTIONARY)
 
     def read_tables(v: bool, i: int) -> None:
         for table in ("points", "alignment", "cameras"):

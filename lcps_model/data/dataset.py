@@ -27,9 +27,12 @@ _PAIR_COLUMNS = ["point_index", "camera", "u", "v"]
 _CAMERA_COLUMNS = ["camera", "width", "height", "image"]
 
 
+READ_DICTIONARY = {"alignment": ("camera",)}
+"""The dataset reader's dictionary columns: the per-pair camera names (one int32 per pair, not a string)."""
+
+
 def _open_reader(folder: Path) -> ShardReader:
-    """The dataset's reader: camera names read as dictionaries (one int32 per alignment pair, not a string)."""
-    return ShardReader(folder, read_dictionary={"alignment": ("camera",)})
+    return ShardReader(folder, read_dictionary=READ_DICTIONARY)
 
 
 class ShardDataset(Dataset):
