@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Protocol, Sequence
 
 import cv2
-from tqdm import tqdm
 
 from lcps_prep.config import PrepConfig
 from lcps_prep.errors import PrepError
@@ -178,6 +177,16 @@ def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: Prep
             cv2.setNumThreads(cv_threads)
 
 
+class _NoBar:
+    """The progress bar's interface, doing nothing (``progress=False``)."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 _WORKER: dict[str, Any] = {}
 """Per worker process: the reader it inherited (fork) or unpickled (spawn) once at start-up."""
 
@@ -323,7 +332,13 @@ def _run_locked(config: PrepConfig, out: Path, reader: FrameReader, scenes: list
             (out / MANIFEST_NAME).unlink(missing_ok=True)
     todo = [p for p in plans if p.name not in records]
     reused = len(records)
-    bar = tqdm(total=sum(len(p.frames) for p in plans), initial=sum(len(p.frames) for p in plans) - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep", disable=not progress)
+    total = sum(len(p.frames) for p in plans)
+    if progress:
+        from tqdm import tqdm  # 50-80 ms of imports: only when a bar is shown
+
+        bar = tqdm(total=total, initial=total - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep")
+    else:
+        bar = _NoBar()
     try:
         if workers == 1 or len(todo) <= 1:
             _run_in_process(reader, todo, config, out, records, on_frame=lambda: bar.update(1), threads=max(1, threads))

@@ -151,3 +151,13 @@ def test_a_bad_image_one_frame_ahead_is_reported_in_frame_order(tmp_path: Path, 
     assert [s["lidar_token"] for s in result.manifest.skipped] == ["scene-0061-s2-LIDAR_TOP"]
     assert ShardReader(tmp_path / "skip").frames.column("lidar_token").to_pylist() == [
         f"scene-0061-s{i}-LIDAR_TOP" for i in (0, 1, 3)]
+
+
+def test_a_run_without_progress_bar_imports_neither_tqdm_nor_pandas(tmp_path: Path, fake_nuscenes) -> None:
+    pytest.importorskip("pandas")  # without pandas installed there is nothing to avoid
+    root = fake_nuscenes(scenes=(("scene-0061", 2),))
+    code = ("import sys\nfrom lcps_prep.config import PrepConfig\nfrom lcps_prep.prep import run_prep\n"
+            f"run_prep(PrepConfig(root={str(root)!r}), {str(tmp_path / 'out')!r}, progress=False)\n"
+            "loaded = sorted({'tqdm', 'pandas'} & set(sys.modules))\nassert not loaded, loaded\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+    assert (tmp_path / "out" / "manifest.json").is_file()
