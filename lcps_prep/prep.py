@@ -20,11 +20,10 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Protocol, Sequence
 
 import cv2
-from tqdm import tqdm
 
 from lcps_prep.config import PrepConfig
 from lcps_prep.errors import PrepError
-from lcps_prep.frame_rows import frame_tables
+from lcps_prep.frame_rows import StartedFrame, finish_frame, start_frame
 from lcps_prep.prep_manifest import build_manifest
 from lcps_prep.records import FrameRef, LidarFrame
 from lcps_prep.shard_writer import (
@@ -117,9 +116,22 @@ def shard_frames(
         (frame tables, their positions in the run's keyframe list, skipped frames) for write_shard.
     """
     done, indices, skipped = [], [], []
-    for k, ref in enumerate(plan.frames):
+
+    def start(ref: FrameRef) -> StartedFrame | PrepError:
         try:
-            done.append(frame_tables(reader.load_frame(ref.lidar_token), config, map_fn))
+            return start_frame(reader.load_frame(ref.lidar_token), config, map_fn)
+        except PrepError as exc:
+            return exc
+
+    # One frame ahead: frame k+1 is read and its cameras queued before frame k is aligned and
+    # assembled, so a camera pool never waits for this thread. Errors are raised in frame order.
+    started = start(plan.frames[0]) if plan.frames else None
+    for k, ref in enumerate(plan.frames):
+        current, started = started, (start(plan.frames[k + 1]) if k + 1 < len(plan.frames) else None)
+        try:
+            if isinstance(current, PrepError):
+                raise current
+            done.append(finish_frame(current))
             indices.append(plan.first_index + k)
         except PrepError as exc:
             if config.on_error == "fail":
@@ -163,6 +175,16 @@ def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: Prep
         if cameras is not None:
             cameras.shutdown()
             cv2.setNumThreads(cv_threads)
+
+
+class _NoBar:
+    """The progress bar's interface, doing nothing (``progress=False``)."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 _WORKER: dict[str, Any] = {}
@@ -310,7 +332,13 @@ def _run_locked(config: PrepConfig, out: Path, reader: FrameReader, scenes: list
             (out / MANIFEST_NAME).unlink(missing_ok=True)
     todo = [p for p in plans if p.name not in records]
     reused = len(records)
-    bar = tqdm(total=sum(len(p.frames) for p in plans), initial=sum(len(p.frames) for p in plans) - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep", disable=not progress)
+    total = sum(len(p.frames) for p in plans)
+    if progress:
+        from tqdm import tqdm  # 50-80 ms of imports: only when a bar is shown
+
+        bar = tqdm(total=total, initial=total - sum(len(p.frames) for p in todo), unit="frame", desc="lcps-prep")
+    else:
+        bar = _NoBar()
     try:
         if workers == 1 or len(todo) <= 1:
             _run_in_process(reader, todo, config, out, records, on_frame=lambda: bar.update(1), threads=max(1, threads))
