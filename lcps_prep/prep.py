@@ -27,7 +27,7 @@ from lcps_prep.frame_rows import StartedFrame, finish_frame, start_frame
 from lcps_prep.prep_manifest import build_manifest
 from lcps_prep.records import FrameRef, LidarFrame
 from lcps_prep.shard_writer import (
-    PROGRESS_DIR, load_completed, progress_path, remove_temporaries, shard_name, table_path, write_shard, write_text_atomic,
+    PROGRESS_DIR, load_completed, progress_path, remove_temporaries, shard_name, write_shard, write_text_atomic,
 )
 from schemas.manifest import MANIFEST_NAME, Manifest, write_manifest
 from schemas.tables import TABLES
