@@ -35,7 +35,8 @@ def read_image_bgr(path: str | os.PathLike, reduced: bool = False) -> np.ndarray
         reduced: decode at half size (JPEG DCT-domain scaling, about 2x faster; ceil(W/2) x ceil(H/2)).
 
     Returns:
-        (H, W, 3) uint8, BGR channel order (OpenCV's).
+        (H, W, 3) uint8, BGR channel order (OpenCV's), the pixels as stored: an EXIF orientation tag
+        is ignored, because the calibration (intrinsics, image size) refers to the stored pixel grid.
 
     Raises:
         PrepError: missing or undecodable file.
@@ -45,7 +46,8 @@ def read_image_bgr(path: str | os.PathLike, reduced: bool = False) -> np.ndarray
     except OSError as exc:
         raise PrepError(f"{path}: cannot read camera image ({exc.strerror}); check the dataset root and version.") from None
     try:
-        image = cv2.imdecode(data, cv2.IMREAD_REDUCED_COLOR_2 if reduced else cv2.IMREAD_COLOR) if data.size else None
+        flags = (cv2.IMREAD_REDUCED_COLOR_2 if reduced else cv2.IMREAD_COLOR) | cv2.IMREAD_IGNORE_ORIENTATION
+        image = cv2.imdecode(data, flags) if data.size else None
     except cv2.error:
         image = None
     if image is None:
@@ -60,7 +62,8 @@ def decode_jpeg_rgb(data: bytes) -> np.ndarray:
         (h_s, w_s, 3) uint8 RGB.
     """
     try:
-        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR) if data else None
+        flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION  # the stored pixel grid, as the pairs' (u, v)
+        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags) if data else None
     except cv2.error:
         image = None
     if image is None:

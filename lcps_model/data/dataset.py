@@ -192,7 +192,8 @@ def _decode_images(blobs: list[bytes], slots: list[int], k: int, where: str) -> 
     images = None
     for blob, slot in zip(blobs, slots):
         try:
-            bgr = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_COLOR) if blob else None
+            flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION  # the stored pixel grid
+            bgr = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), flags) if blob else None
         except cv2.error:
             bgr = None
         if bgr is None:

@@ -161,7 +161,7 @@ def camera_mosaic(frame: FrameData, point_colours: np.ndarray) -> np.ndarray:
     tiles: dict[str, np.ndarray] = {}
     for name in names:
         info = frame.camera(name)
-        bgr = cv2.imdecode(np.frombuffer(info["image"], dtype=np.uint8), cv2.IMREAD_COLOR)
+        bgr = cv2.imdecode(np.frombuffer(info["image"], dtype=np.uint8), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
         if bgr is None:
             raise ValueError(f"frame {frame.lidar_token}: camera {name} image bytes are not a decodable JPEG.")
         image = np.ascontiguousarray(bgr[:, :, ::-1])
