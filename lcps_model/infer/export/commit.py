@@ -10,7 +10,6 @@ of two models under a valid-looking marker.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import re
 import shutil
@@ -78,13 +77,4 @@ def commit(stage: Path, out: Path, parts: Sequence[str], marker: str) -> None:
     shutil.rmtree(stage, ignore_errors=True)
 
 
-def file_sha256(path: Path) -> str:
-    """Hex sha256 of a file (model identity in IDENTITY_NAME)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-__all__ = ["IDENTITY_NAME", "STAGING_PREFIX", "check_eval_set_name", "commit", "file_sha256", "staging_dir"]
+__all__ = ["IDENTITY_NAME", "STAGING_PREFIX", "check_eval_set_name", "commit", "staging_dir"]

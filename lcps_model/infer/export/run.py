@@ -12,13 +12,14 @@ from pathlib import Path
 
 import torch
 
-from lcps_model.infer.export.commit import IDENTITY_NAME, check_eval_set_name, commit, file_sha256, staging_dir
+from lcps_model.infer.export.commit import IDENTITY_NAME, check_eval_set_name, commit, staging_dir
 from lcps_model.infer.export.nuscenes import NuScenesSubmission
 from lcps_model.infer.export.semantickitti import KittiSubmission
 from lcps_model.infer.predictor import Predictor
 from lcps_model.infer.render import BevView, render_frame
 from schemas.atomic import write_text_atomic
 from schemas.reader import ShardReader
+from schemas.verify import sha256_of
 
 FORMATS = ("nuscenes", "semantickitti")
 
@@ -129,7 +130,7 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
                                 meta_task, progress, shards, rrd)
         tokens = summary.tokens
         identity = {"format": fmt, "eval_set": eval_set, "checkpoint": str(Path(checkpoint).resolve()),
-                    "checkpoint_sha256": file_sha256(Path(checkpoint)), "shards": str(Path(shards).resolve()),
+                    "checkpoint_sha256": sha256_of(Path(checkpoint)), "shards": str(Path(shards).resolve()),
                     "uses_camera": model.uses_camera, "frames": tokens}
         if fmt == "nuscenes":
             write_text_atomic(stage / eval_set / IDENTITY_NAME, json.dumps(identity, indent=2) + "\n")
