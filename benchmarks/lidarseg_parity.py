@@ -37,15 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--devkit-python", default=None, help="a Python that imports nuscenes-devkit 1.2.0.")
     args = parser.parse_args(argv)
 
-    import torch
     from typer.testing import CliRunner
 
     from cli.eval import app as eval_app
     from cli.predict import app as predict_app
-    from lcps_model.nn.config import model_preset
-    from lcps_model.nn.network import LCPSNet
-    from lcps_model.train import run_preset
-    from lcps_model.train.checkpoint import save_checkpoint
+    from lcps_model.train.testing import write_untrained_checkpoint
     from lcps_prep.config import PrepConfig
     from lcps_prep.prep import run_prep
     from lcps_prep.synth import SynthConfig, generate_nuscenes
@@ -59,16 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     if not (shards / "manifest.json").is_file():
         run_prep(PrepConfig(root=str(root), version="v1.0-mini", split="mini_val", image_scale=0.5), shards,
                  progress=False)
-    model_cfg = model_preset("tiny")
-    with torch.random.fork_rng():
-        torch.manual_seed(0)
-        net = LCPSNet(model_cfg)
     from schemas.manifest import read_manifest
 
-    ckpt = save_checkpoint(work / "untrained.pt", {"model": net.state_dict(),
-                                                   "model_config": dataclasses.asdict(model_cfg),
-                                                   "train_config": run_preset("tiny").to_dict(),
-                                                   "classes": read_manifest(shards).classes})
+    ckpt = write_untrained_checkpoint(work / "untrained.pt", read_manifest(shards).classes)
     runner = CliRunner()
     result = runner.invoke(predict_app, [str(ckpt), str(shards), "--out", str(pred), "--device", "cpu",
                                          "--no-progress", "--no-meta-task"])

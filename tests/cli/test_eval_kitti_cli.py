@@ -13,13 +13,10 @@ from typer.testing import CliRunner
 from cli.eval import app as eval_app
 from cli.prep import app as prep_app
 from cli.predict import app as predict_app
-from lcps_model.nn.config import model_preset
 from lcps_model.data import ShardDataset
 from lcps_model.infer.evaluate import evaluate_dataset
-from lcps_model.nn.network import LCPSNet
 from lcps_model.infer.predictor import Predictor
-from lcps_model.train import run_preset
-from lcps_model.train.checkpoint import save_checkpoint
+from lcps_model.train.testing import write_untrained_checkpoint
 from schemas.classes import SEMANTICKITTI_LEARNING_MAP, semantickitti_class_info
 
 runner = CliRunner()
@@ -37,12 +34,7 @@ def kitti(tmp_path_factory):
                                     "--split", "val", "--image-scale", "0.5", "--no-progress"])
     assert prep.exit_code == 0, prep.output
     classes = semantickitti_class_info()
-    model_cfg = dataclasses.replace(model_preset("tiny"), num_classes=20, thing_classes=tuple(range(1, 9)))
-    with torch.random.fork_rng():
-        torch.manual_seed(2)
-        net = LCPSNet(model_cfg)
-    ckpt = save_checkpoint(base / "m.pt", {"model": net.state_dict(), "model_config": dataclasses.asdict(model_cfg),
-                                           "train_config": run_preset("tiny").to_dict(), "classes": classes})
+    ckpt = write_untrained_checkpoint(base / "m.pt", classes, seed=2)
     out = base / "pred"
     result = runner.invoke(predict_app, [str(ckpt), str(base / "shards"), "--out", str(out), "--device", "cpu",
                                          "--no-progress", "--render", "1"])

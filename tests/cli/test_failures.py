@@ -18,11 +18,8 @@ from cli.eval import app as eval_app
 from cli.predict import app as predict_app
 from cli.prep import app as prep_app
 from cli.train import app as train_app
-from lcps_model.nn.config import model_preset
 from lcps_model.data.testing import write_tiny_shards
-from lcps_model.nn.network import LCPSNet
-from lcps_model.train import run_preset
-from lcps_model.train.checkpoint import save_checkpoint
+from lcps_model.train.testing import write_untrained_checkpoint
 from schemas.classes import nuscenes_class_info
 
 runner = CliRunner()
@@ -44,13 +41,6 @@ def _corrupt_npz(path: Path) -> None:
     for i in range(start, min(start + 32, len(data) - 30)):
         data[i] ^= 0xFF
     path.write_bytes(bytes(data))
-
-
-def _tiny_checkpoint(path: Path, classes=None, preset: str = "tiny") -> Path:
-    cfg = model_preset(preset)
-    return save_checkpoint(path, {"model": LCPSNet(cfg).state_dict(), "model_config": dataclasses.asdict(cfg),
-                                  "train_config": run_preset("tiny").to_dict(),
-                                  "classes": classes or nuscenes_class_info()})
 
 
 # --- prep --------------------------------------------------------------------------------------
@@ -155,7 +145,7 @@ def test_bad_device_names_the_value(tmp_path):
     shards = write_tiny_shards(tmp_path / "s", num_frames=1, points_per_frame=60)
     one_line_error(runner.invoke(train_app, [str(shards), "--out", str(tmp_path / "r"), "--device", "gpu0", *TRAIN]),
                    "'gpu0'")
-    ckpt = _tiny_checkpoint(tmp_path / "m.pt")
+    ckpt = write_untrained_checkpoint(tmp_path / "m.pt", nuscenes_class_info())
     one_line_error(runner.invoke(eval_app, ["shards", str(ckpt), str(shards), "--device", "gpu0"]), "'gpu0'")
     one_line_error(runner.invoke(predict_app, [str(ckpt), str(shards), "--out", str(tmp_path / "p"), "--device",
                                                "gpu0"]), "'gpu0'")
@@ -260,8 +250,8 @@ def synth(tmp_path_factory):
     summary = generate_nuscenes(cfg, base / "root")
     prep = run_prep(PrepConfig(root=str(base / "root"), version="v1.0-mini", split="mini_val", image_scale=0.5),
                     base / "shards", progress=False)
-    ckpt = _tiny_checkpoint(base / "m.pt", prep.manifest.classes)
-    other = _tiny_checkpoint(base / "other.pt", prep.manifest.classes, preset="tiny-baseline")
+    ckpt = write_untrained_checkpoint(base / "m.pt", prep.manifest.classes)
+    other = write_untrained_checkpoint(base / "other.pt", prep.manifest.classes, preset="tiny-baseline")
     return base, summary, ckpt, other
 
 
@@ -396,7 +386,7 @@ def test_fusion_checkpoint_on_shards_without_cameras_is_refused(tmp_path):
     from schemas.manifest import read_manifest, write_manifest
 
     shards = write_tiny_shards(tmp_path / "s", num_frames=1, points_per_frame=60)
-    ckpt = _tiny_checkpoint(tmp_path / "m.pt", preset="tiny-full")
+    ckpt = write_untrained_checkpoint(tmp_path / "m.pt", nuscenes_class_info(), preset="tiny-full")
     state = __import__("torch").load(ckpt, weights_only=False)
     state["cameras"] = ["CAM_FRONT", "CAM_EXTRA"]
     __import__("torch").save(state, ckpt)

@@ -13,26 +13,12 @@ from typer.testing import CliRunner
 
 from cli.eval import app as eval_app
 from cli.predict import app as predict_app
-from lcps_model.nn.config import model_preset
 from lcps_model.data import ShardDataset
 from lcps_model.infer.evaluate import evaluate_dataset
-from lcps_model.nn.network import LCPSNet
 from lcps_model.infer.predictor import Predictor
-from lcps_model.train import run_preset
-from lcps_model.train.checkpoint import save_checkpoint
+from lcps_model.train.testing import write_untrained_checkpoint
 
 runner = CliRunner()
-
-
-def _tiny_checkpoint(path, classes):
-    """An untrained tiny LiDAR-only model in the lcps-train checkpoint format."""
-    cfg = dataclasses.replace(model_preset("tiny"), num_classes=len(classes["names"]),
-                              thing_classes=tuple(classes["things"]))
-    with torch.random.fork_rng():
-        torch.manual_seed(1)
-        net = LCPSNet(cfg)
-    return save_checkpoint(path, {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
-                                  "train_config": run_preset("tiny").to_dict(), "classes": classes})
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +35,7 @@ def dataset(tmp_path_factory):
     prep = run_prep(PrepConfig(root=str(base / "root"), version="v1.0-mini", split="mini_val", image_scale=0.5,
                                 allow_partial_split=True),
                     base / "shards", progress=False)
-    ckpt = _tiny_checkpoint(base / "m.pt", prep.manifest.classes)
+    ckpt = write_untrained_checkpoint(base / "m.pt", prep.manifest.classes, seed=1)
     return base, summary, ckpt
 
 

@@ -2,40 +2,25 @@
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 
 import numpy as np
 import pytest
-import torch
 from typer.testing import CliRunner
 
 from cli.predict import app
-from lcps_model.nn.config import model_preset
 from lcps_model.data.testing import write_tiny_shards
-from lcps_model.nn.network import LCPSNet
 from lcps_model.infer.render import frame_truth
-from lcps_model.train import run_preset
-from lcps_model.train.checkpoint import save_checkpoint
+from lcps_model.train.testing import write_untrained_checkpoint
 from schemas.reader import ShardReader
 
 runner = CliRunner()
 
 
-def _checkpoint(path, classes):
-    cfg = dataclasses.replace(model_preset("tiny"), num_classes=len(classes["names"]),
-                              thing_classes=tuple(classes["things"]))
-    with torch.random.fork_rng():
-        torch.manual_seed(1)
-        net = LCPSNet(cfg)
-    return save_checkpoint(path, {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
-                                  "train_config": run_preset("tiny").to_dict(), "classes": classes})
-
-
 @pytest.fixture
 def shards_and_checkpoint(tmp_path):
     shards = write_tiny_shards(tmp_path / "s", num_frames=3, points_per_frame=120)
-    return shards, _checkpoint(tmp_path / "m.pt", ShardReader(shards).manifest.classes)
+    return shards, write_untrained_checkpoint(tmp_path / "m.pt", ShardReader(shards).manifest.classes, seed=1)
 
 
 def test_predict_rrd_holds_prediction_and_truth(shards_and_checkpoint, tmp_path):

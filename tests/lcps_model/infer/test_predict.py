@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
@@ -10,37 +9,22 @@ import pytest
 import torch
 
 from lcps_model.nn.inputs import CameraPointBatch
-from lcps_model.nn.config import model_preset
 from lcps_model.data import collate_frames
 from lcps_model.data.testing import write_tiny_shards
 from lcps_model.infer.evaluate import evaluate_dataset
-from lcps_model.nn.network import LCPSNet
 from lcps_model.data.collate import network_input
 from lcps_model.infer.predictor import Predictor, semantic_from_logits
-from lcps_model.train import run_preset
-from lcps_model.train.checkpoint import save_checkpoint
+from lcps_model.train.testing import write_untrained_checkpoint
 from schemas.classes import nuscenes_class_info
 
 CPU = torch.device("cpu")
-
-
-def tiny_checkpoint(path, classes=None, seed=0):
-    """An untrained tiny model saved in the lcps-train checkpoint format (classes adapt the heads)."""
-    classes = classes or nuscenes_class_info()
-    cfg = dataclasses.replace(model_preset("tiny"), num_classes=len(classes["names"]),
-                              thing_classes=tuple(classes["things"]))
-    with torch.random.fork_rng():
-        torch.manual_seed(seed)
-        net = LCPSNet(cfg)
-    return save_checkpoint(path, {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
-                                  "train_config": run_preset("tiny").to_dict(), "classes": classes})
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("pred")
     shards = write_tiny_shards(root / "s", num_frames=3, points_per_frame=160)
-    model = Predictor.from_checkpoint(tiny_checkpoint(root / "m.pt"), CPU)
+    model = Predictor.from_checkpoint(write_untrained_checkpoint(root / "m.pt", nuscenes_class_info()), CPU)
     return model, model.open_dataset(shards)
 
 
@@ -117,7 +101,7 @@ def test_export_unlabelled_shards_needs_eval_set(tmp_path):
     from lcps_model.infer.export.run import export_predictions
 
     shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=90, labelled=False)
-    ckpt = tiny_checkpoint(tmp_path / "m.pt")
+    ckpt = write_untrained_checkpoint(tmp_path / "m.pt", nuscenes_class_info())
     with pytest.raises(ValueError, match="pass --eval-set"):
         export_predictions(ckpt, shards, tmp_path / "o", progress=False)
     summary = export_predictions(ckpt, shards, tmp_path / "o", eval_set="test", render=1, progress=False)
@@ -130,13 +114,7 @@ def test_export_unlabelled_shards_needs_eval_set(tmp_path):
 
 
 def test_fused_checkpoint_predicts_with_images(tmp_path):
-    cfg = model_preset("tiny-full")
-    with torch.random.fork_rng():
-        torch.manual_seed(0)
-        net = LCPSNet(cfg)
-    ckpt = save_checkpoint(tmp_path / "f.pt", {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg),
-                                               "train_config": run_preset("tiny").to_dict(),
-                                               "classes": nuscenes_class_info()})
+    ckpt = write_untrained_checkpoint(tmp_path / "f.pt", nuscenes_class_info(), preset="tiny-full")
     model = Predictor.from_checkpoint(ckpt, CPU)
     assert model.uses_camera
     ds = model.open_dataset(write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=120))

@@ -1,0 +1,37 @@
+"""A model file without training: an untrained network saved in the ``lcps-train`` checkpoint format,
+for tests and benchmarks of evaluation, prediction and export (like ``lcps_model.data.testing`` for
+shards)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from lcps_model.nn.network import LCPSNet
+from lcps_model.train.checkpoint import save_checkpoint
+from lcps_model.train.config import run_preset, with_dataset
+
+
+def write_untrained_checkpoint(path: str | os.PathLike, classes: dict[str, Any], preset: str = "tiny",
+                               seed: int = 0) -> Path:
+    """Save the untrained network of run preset ``preset`` for the class block ``classes``.
+
+    Args:
+        path: the checkpoint file to write (atomically).
+        classes: a shard manifest's class block (its dataset facts size the heads).
+        preset: a run preset (``lcps_model.train.config.run_preset``).
+        seed: torch seed of the weight initialisation (drawn in a fork; the caller's RNG is untouched).
+
+    Returns:
+        ``path``, loadable by ``Predictor.from_checkpoint``, ``lcps-eval`` and ``lcps-predict``.
+    """
+    cfg = with_dataset(run_preset(preset), classes)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        net = LCPSNet(cfg.model)
+    return save_checkpoint(path, {"model": net.state_dict(), "model_config": dataclasses.asdict(cfg.model),
+                                  "train_config": cfg.to_dict(), "classes": classes})
