@@ -138,6 +138,7 @@ def build_config(shards: Path, *, preset: Optional[str] = None, config: Optional
     """
     from lcps_model.train.losses import loss_preset
     from lcps_model.train import TrainConfig, apply_overrides, check_dataset, run_preset, with_dataset
+    from lcps_model.train.run_folder import read_config_file
     from schemas.manifest import read_manifest
 
     if epochs is not None and max_steps is not None:
@@ -146,7 +147,7 @@ def build_config(shards: Path, *, preset: Optional[str] = None, config: Optional
         raise ValueError("pass either --preset or --config, not both: --config already holds the model.")
     manifest = read_manifest(shards)
     if config is not None:
-        data = _read_json(config)
+        data = read_config_file(config)
         cfg = TrainConfig.from_dict(data["train"] if "train" in data and "model" not in data else data)
     else:
         name = preset or _DATASET_PRESET.get(manifest.dataset)
@@ -166,20 +167,6 @@ def build_config(shards: Path, *, preset: Optional[str] = None, config: Optional
     cfg = apply_overrides(cfg, list(overrides))
     check_dataset(cfg, manifest.classes, str(shards))
     return cfg
-
-
-def _read_json(path: Path) -> dict:
-    import json
-
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such config file (pass a run folder's config.json).")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err}); pass a run folder's config.json.") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: expected a JSON object (a run folder's config.json), got {type(data).__name__}.")
-    return data
 
 
 def main() -> None:

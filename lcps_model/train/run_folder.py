@@ -31,6 +31,23 @@ def prepare_fresh_run(run_dir: Path, overwrite: bool) -> None:
         (run_dir / name).unlink()
 
 
+def read_config_file(path: Path) -> dict[str, Any]:
+    """A JSON config file (a run folder's ``config.json`` or a ``TrainConfig`` JSON) as a dict.
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: not valid JSON, or not a JSON object (names the file).
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such config file (pass a run folder's config.json).")
+    try:
+        data = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc}); the config is damaged.") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object (a run folder's config.json), got {type(data).__name__}.")
+    return data
+
+
 def read_run_config(run_dir: Path) -> dict[str, Any]:
     """``run_dir/config.json`` as a dict.
 
@@ -40,11 +57,8 @@ def read_run_config(run_dir: Path) -> dict[str, Any]:
     path = run_dir / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no run config; is {run_dir} a run folder written by lcps-train?")
-    try:
-        data = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc}); the run config is damaged.") from None
-    if not isinstance(data, dict) or not isinstance(data.get("train"), dict):
+    data = read_config_file(path)
+    if not isinstance(data.get("train"), dict):
         raise ValueError(f"{path}: not an lcps-train run config (no 'train' block).")
     return data
 
@@ -104,5 +118,5 @@ def append_metrics(path: Path, record: dict[str, Any]) -> None:
         raise
 
 
-__all__ = ["RUN_FILES", "append_metrics", "check_resume_shards", "prepare_fresh_run", "read_run_config",
+__all__ = ["RUN_FILES", "append_metrics", "check_resume_shards", "prepare_fresh_run", "read_config_file", "read_run_config",
            "truncate_metrics"]
