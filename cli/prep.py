@@ -48,11 +48,13 @@ def nuscenes(
 ) -> None:
     """Prep a nuScenes version into shards: ACPA pairs for every keyframe and camera, images re-encoded."""
     from lcps_prep.config import PrepConfig
-    from lcps_prep.prep import run_prep
-    from lcps_prep.prep_manifest import format_summary
 
     with user_errors("lcps-prep"):
-        threads = apply_threads(resolve_threads(threads, workers - 1), torch=False)
+        # Before the imports below start numpy: its BLAS pool is sized at its import.
+        threads = apply_threads(resolve_threads(threads, workers - 1), torch=False, numpy_blas=1)
+        from lcps_prep.prep import run_prep
+        from lcps_prep.prep_manifest import format_summary
+
         given = {"version": version, "image_scale": image_scale, "min_depth": min_depth,
                  "frames_per_shard": frames_per_shard, "jpeg_quality": jpeg_quality}
         config = PrepConfig.preset(
@@ -98,11 +100,13 @@ def semantickitti(
 ) -> None:
     """Prep SemanticKITTI sequences into shards: pairs for image_2 / image_3 of every scan, images re-encoded."""
     from lcps_prep.config import PrepConfig
-    from lcps_prep.prep import run_prep
-    from lcps_prep.prep_manifest import format_summary
 
     with user_errors("lcps-prep"):
-        threads = apply_threads(resolve_threads(threads, workers - 1), torch=False)
+        # Before the imports below start numpy: its BLAS pool is sized at its import.
+        threads = apply_threads(resolve_threads(threads, workers - 1), torch=False, numpy_blas=1)
+        from lcps_prep.prep import run_prep
+        from lcps_prep.prep_manifest import format_summary
+
         given = {"image_scale": image_scale, "min_depth": min_depth, "frames_per_shard": frames_per_shard,
                  "jpeg_quality": jpeg_quality}
         config = PrepConfig.preset(

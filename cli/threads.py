@@ -13,7 +13,9 @@ host's core count), busy CPUs are the tasks of other jobs running now, and the w
 (DataLoader workers, prep workers) each hold a core of their own.
 
 "Running now" is the kernel's count of runnable tasks (``/proc/loadavg``'s fourth field), less this
-process, the median of a few samples a millisecond apart. The 1-minute load average (the fallback
+process's own running threads (a library's pool may spin for a while after starting; counted as
+another job it made an idle 2-core machine look half busy and lcps-prep take one thread), the median
+of a few samples a millisecond apart. The 1-minute load average (the fallback
 where /proc is absent) lags by about a minute both ways: a job that has just started does not show
 yet, and the workers of the command before (``make demo``'s prep, say) still count as busy after
 they have exited, which would leave the next command one thread on an idle machine.
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 
 THREADS_HELP = ("intra-op threads of this process (torch / OpenCV / Arrow); default: usable CPUs minus busy ones "
@@ -37,16 +40,42 @@ def usable_cpus() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def running_others(path: str = "/proc/loadavg", samples: int = 5, interval_s: float = 0.001) -> int | None:
+def running_own(tasks: str = "/proc/self/task") -> int:
+    """Threads of this process in the running state now (at least 1: the caller), from ``tasks``'s
+    ``<tid>/stat`` files; 1 where unreadable.
+
+    They must not count as other jobs: a library's pool (numpy's OpenBLAS spins its threads for a while
+    after starting them) would otherwise make an idle machine look busy.
+    """
+    running = 0
+    try:
+        tids = os.listdir(tasks)
+    except OSError:
+        return 1
+    for tid in tids:
+        try:
+            with open(os.path.join(tasks, tid, "stat")) as f:
+                stat = f.read()
+        except OSError:  # the thread has exited since the listing
+            continue
+        fields = stat[stat.rfind(")") + 2 :].split()  # the name in parentheses may hold spaces
+        running += bool(fields) and fields[0] == "R"
+    return max(1, running)
+
+
+def running_others(path: str = "/proc/loadavg", samples: int = 5, interval_s: float = 0.001,
+                   tasks: str = "/proc/self/task") -> int | None:
     """Runnable tasks of other processes now: the median over ``samples`` reads of ``path``'s running
-    count (fourth field ``R/T``, which counts this process too), less one; None where unreadable."""
+    count (fourth field ``R/T``, which counts this process's running threads too), less this process's
+    running threads (``running_own(tasks)``); None where ``path`` is unreadable."""
     counts = []
     for k in range(samples):
         try:
             with open(path) as f:
-                counts.append(int(f.read().split()[3].split("/")[0]) - 1)
+                total = int(f.read().split()[3].split("/")[0])
         except (OSError, IndexError, ValueError):
             return None
+        counts.append(total - running_own(tasks))
         if k + 1 < samples:
             time.sleep(interval_s)
     return max(0, sorted(counts)[len(counts) // 2])
@@ -96,15 +125,25 @@ def resolve_threads(requested: int | None, workers: int = 0) -> int:
     return requested
 
 
-def apply_threads(threads: int, torch: bool = True) -> int:
+def apply_threads(threads: int, torch: bool = True, numpy_blas: int | None = None) -> int:
     """Set the thread pools of this process: OpenCV, Arrow and (``torch=True``) torch intra-op and inter-op.
 
     Called once by a CLI before any work. ``torch=False`` leaves torch unimported (lcps-prep never
     imports it). torch's inter-op pool can only be sized before its first use; a later call keeps it.
 
+    Args:
+        threads: the intra-op thread count.
+        torch: also size torch's pools.
+        numpy_blas: threads of numpy's OpenBLAS, set through ``OPENBLAS_NUM_THREADS`` before numpy's
+            first import (unless the environment sets it). None leaves OpenBLAS's default (one per core).
+            lcps-prep passes 1: its numpy work is element-wise, and OpenBLAS starting a pool of spinning
+            threads at import costs 0.1-0.2 s of CPU that no BLAS call repays.
+
     Returns:
         ``threads``.
     """
+    if numpy_blas is not None and "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", str(int(numpy_blas)))
     import cv2
     import pyarrow as pa
 
@@ -121,4 +160,4 @@ def apply_threads(threads: int, torch: bool = True) -> int:
     return threads
 
 
-__all__ = ["THREADS_HELP", "usable_cpus", "running_others", "busy_cpus", "default_threads", "resolve_threads", "apply_threads"]
+__all__ = ["THREADS_HELP", "usable_cpus", "running_own", "running_others", "busy_cpus", "default_threads", "resolve_threads", "apply_threads"]

@@ -37,12 +37,17 @@ def numeric(values: np.ndarray) -> pa.Array:
     return pa.Array.from_buffers(_NUMERIC[values.dtype], values.size, [None, pa.py_buffer(values)])
 
 
-def _variable(type_: pa.DataType, lengths: np.ndarray, data: bytes) -> pa.Array:
-    offsets = np.zeros(lengths.size + 1, dtype=np.int32)
-    np.cumsum(lengths, out=offsets[1:])
+def _from_offsets(type_: pa.DataType, offsets: np.ndarray, data: bytes) -> pa.Array:
     if offsets[-1] != len(data) or len(data) >= 2**31:
-        raise ValueError(f"{type_} array: {len(data)} bytes of data do not fit 32-bit offsets summing to {offsets[-1]}.")
-    return pa.Array.from_buffers(type_, lengths.size, [None, pa.py_buffer(offsets), pa.py_buffer(data)])
+        raise ValueError(f"{type_} array: {len(data)} bytes of data do not fit 32-bit offsets ending at {offsets[-1]}.")
+    offsets32 = offsets.astype(np.int32)
+    return pa.Array.from_buffers(type_, offsets32.size - 1, [None, pa.py_buffer(offsets32), pa.py_buffer(data)])
+
+
+def _variable(type_: pa.DataType, lengths: np.ndarray, data: bytes) -> pa.Array:
+    offsets = np.zeros(lengths.size + 1, dtype=np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    return _from_offsets(type_, offsets, data)
 
 
 def runs(values: Sequence[str], counts: Sequence[int]) -> pa.Array:
@@ -53,13 +58,22 @@ def runs(values: Sequence[str], counts: Sequence[int]) -> pa.Array:
     """
     encoded = [v.encode("utf-8") for v in values]
     counts = [int(c) for c in counts]
-    lengths = np.repeat(np.array([len(e) for e in encoded], dtype=np.int64), counts)
-    return _variable(pa.string(), lengths, b"".join(e * c for e, c in zip(encoded, counts)))
-
-
+    if any(c < 0 for c in counts) or len(counts) != len(encoded):
+        raise ValueError(f"runs(): expected one count >= 0 per value, got {len(counts)} counts {counts[:5]} for {len(encoded)} values.")
+    total = sum(counts)
+    offsets = np.empty(total + 1, dtype=np.int64)
+    offsets[0] = start = row = 0
+    # Each run's offsets are an arithmetic sequence: written directly instead of a cumulative sum
+    # over a repeated length array (a frame's token column has one run of 35 k rows).
+    for e, c in zip(encoded, counts):
+        offsets[row + 1 : row + c + 1] = start + len(e) * np.arange(1, c + 1, dtype=np.int64)
+        start += len(e) * c
+        row += c
+    return _from_offsets(pa.string(), offsets, b"".join(e * c for e, c in zip(encoded, counts)))
 def strings(values: Sequence[str]) -> pa.Array:
     """(R,) Arrow string array of ``values``, no nulls."""
-    return runs(values, [1] * len(values))
+    encoded = [v.encode("utf-8") for v in values]
+    return _variable(pa.string(), np.array([len(e) for e in encoded], dtype=np.int64), b"".join(encoded))
 
 
 def binaries(values: Sequence[bytes]) -> pa.Array:

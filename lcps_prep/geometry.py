@@ -50,8 +50,19 @@ def transform_matrix(translation: "np.ndarray | list[float]", rotation_wxyz: "np
     return out
 
 
+def _constant(values: np.ndarray) -> np.ndarray:
+    values.setflags(write=False)
+    return values
+
+
+_EYE3 = _constant(np.eye(3))
+_LAST_ROW = _constant(np.array([0.0, 0.0, 0.0, 1.0]))
+_GRAM_TOLERANCE = _constant(1e-6 + 1e-5 * np.eye(3))  # np.allclose(gram, I, atol=1e-6)
+_ROW_TOLERANCE = _constant(1e-8 + 1e-5 * _LAST_ROW)  # np.allclose(row, [0, 0, 0, 1])
+
+
 def _check_transform(m: np.ndarray, name: str) -> None:
-    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+    if m.shape != (4, 4) or not np.isfinite(m).all():
         raise ValueError(f"{name}: expected a finite (4, 4) homogeneous transform, got shape {m.shape}.")
 
 
@@ -70,7 +81,9 @@ def invert_transform(target_from_source: np.ndarray) -> np.ndarray:
     """
     m = np.asarray(target_from_source, dtype=np.float64)
     _check_transform(m, "invert_transform")
-    if not np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-6) or not np.allclose(m[3], [0, 0, 0, 1]):
+    # np.allclose's bounds (atol + rtol * |expected|) written out: allclose costs ~40 us a call, and
+    # prep composes two inverses per camera and frame.
+    if not (np.abs(m[:3, :3] @ m[:3, :3].T - _EYE3) <= _GRAM_TOLERANCE).all() or not (np.abs(m[3] - _LAST_ROW) <= _ROW_TOLERANCE).all():
         raise ValueError("invert_transform: the matrix is not rigid (rotation not orthonormal or last row not [0, 0, 0, 1]).")
     rot_t = m[:3, :3].T
     out = np.eye(4, dtype=np.float64)

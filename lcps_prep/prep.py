@@ -13,6 +13,7 @@ import fcntl
 import json
 import multiprocessing as mp
 import time
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -23,11 +24,11 @@ import cv2
 
 from lcps_prep.config import PrepConfig
 from lcps_prep.errors import PrepError
-from lcps_prep.frame_rows import StartedFrame, finish_frame, start_frame
+from lcps_prep.frame_rows import FrameTables, StartedFrame, finish_frame, start_frame
 from lcps_prep.prep_manifest import build_manifest
 from lcps_prep.records import FrameRef, LidarFrame
 from lcps_prep.shard_writer import (
-    PROGRESS_DIR, load_completed, progress_path, remove_temporaries, shard_name, write_shard, write_text_atomic,
+    PROGRESS_DIR, ShardStream, load_completed, progress_path, remove_temporaries, shard_name, write_text_atomic,
 )
 from schemas.manifest import MANIFEST_NAME, Manifest, write_manifest
 from schemas.tables import TABLES
@@ -104,18 +105,15 @@ def open_reader(config: PrepConfig) -> FrameReader:
     raise PrepError(f"unknown dataset {config.dataset!r}; lcps-prep supports 'nuscenes' and 'semantickitti'.")
 
 
-def shard_frames(
-    reader: FrameReader, plan: ShardPlan, config: PrepConfig, on_frame: Callable[[], None] | None = None,
-    map_fn: Callable = map,
-) -> tuple[list, list[int], list[dict]]:
-    """Load, align and encode every frame of a shard (raises PrepError under on_error='fail').
+def shard_frames(reader: FrameReader, plan: ShardPlan, config: PrepConfig, map_fn: Callable = map) -> Iterator[tuple[int, FrameTables | dict]]:
+    """Load, align and encode the frames of a shard, one by one (raises PrepError under on_error='fail').
 
     ``map_fn`` spreads a frame's cameras over threads (frame_rows.encode_images); the bytes do not depend on it.
 
-    Returns:
-        (frame tables, their positions in the run's keyframe list, skipped frames) for write_shard.
+    Yields:
+        (the frame's position in the run's keyframe list, its FrameTables), or for a frame skipped
+        under on_error='skip' (position, {"lidar_token", "scene_name", "reason"}), in plan order.
     """
-    done, indices, skipped = [], [], []
 
     def start(ref: FrameRef) -> StartedFrame | PrepError:
         try:
@@ -131,47 +129,124 @@ def shard_frames(
         try:
             if isinstance(current, PrepError):
                 raise current
-            done.append(finish_frame(current))
-            indices.append(plan.first_index + k)
+            done = finish_frame(current)
         except PrepError as exc:
             if config.on_error == "fail":
                 raise
-            skipped.append({"lidar_token": ref.lidar_token, "scene_name": ref.scene_name, "reason": str(exc)})
-        if on_frame is not None:
-            on_frame()
-    return done, indices, skipped
+            yield plan.first_index + k, {"lidar_token": ref.lidar_token, "scene_name": ref.scene_name, "reason": str(exc)}
+            continue
+        yield plan.first_index + k, done
 
 
 def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out: Path, on_frame: Callable[[], None] | None = None) -> dict:
-    """Load, align and encode every frame of a shard, then write it (raises PrepError under on_error='fail')."""
-    return write_shard(out, plan.name, *shard_frames(reader, plan, config, on_frame))
+    """Load, align and encode every frame of a shard, adding each to the shard's files as it is done.
+
+    Returns:
+        The shard's completion record (raises PrepError under on_error='fail'; the shard is then not written).
+    """
+    stream, skipped = ShardStream(out, plan.name), []
+    try:
+        for index, result in shard_frames(reader, plan, config):
+            if isinstance(result, FrameTables):
+                stream.add(result, index)
+            else:
+                skipped.append(result)
+            if on_frame is not None:
+                on_frame()
+    except BaseException:
+        stream.abort()
+        raise
+    return stream.close(skipped)
+
+
+QUEUED_FRAMES = 4
+"""Frames computed but not yet added to their shard files that a run holds at most (the writer's backlog)."""
+
+
+class _Writer:
+    """One thread running the shard writes in submission order; once a write fails, later ones do not run.
+
+    ``settle`` re-raises the first failure in the caller's thread; a shard whose writes stopped
+    there never gets a completion record, and ``abort_all`` removes every unfinished shard's files.
+    """
+
+    def __init__(self, records: dict[str, dict]) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lcps-prep-write")
+        self._backlog: deque[tuple[str | None, Future]] = deque()
+        self._streams: list[ShardStream] = []
+        self._failed = False
+        self._records = records
+
+    def _run(self, fn: Callable, *args: Any) -> Any:
+        if self._failed:
+            raise RuntimeError("not run: an earlier write of this run failed")
+        try:
+            return fn(*args)
+        except BaseException:
+            self._failed = True
+            raise
+
+    def open(self, out: Path, shard: str) -> ShardStream:
+        stream = ShardStream(out, shard)
+        self._streams.append(stream)
+        return stream
+
+    def add(self, stream: ShardStream, frame: FrameTables, index: int) -> None:
+        self._backlog.append((None, self._pool.submit(self._run, stream.add, frame, index)))
+
+    def close(self, stream: ShardStream, skipped: list[dict]) -> None:
+        self._backlog.append((stream.shard, self._pool.submit(self._run, stream.close, skipped)))
+
+    def settle(self, limit: int) -> None:
+        """Wait until at most ``limit`` writes are pending, re-raising the first failure; records finished shards."""
+        while len(self._backlog) > limit:
+            shard, task = self._backlog.popleft()
+            result = task.result()
+            if shard is not None:
+                self._records[shard] = result
+
+    def abort_all(self) -> None:
+        """After the queued writes, remove the temporary files of every shard not finished."""
+        self._pool.submit(lambda: [s.abort() for s in self._streams]).result()
+
+    def shutdown(self) -> None:
+        self._pool.shutdown()
 
 
 def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: PrepConfig, out: Path,
                     records: dict[str, dict], on_frame: Callable[[], None], threads: int) -> None:
-    """Shards one after another, each shard's write overlapped with the next shard's frames.
+    """Shards one after another; each frame is added to its shard's files on a writer thread.
 
-    One writer thread, at most one write in flight (so at most two shards' tables are held). Parquet
-    encoding, hashing and fsync release the GIL, so the write runs beside the frame work instead of
-    stalling it; write_shard is the same function either way, so the files are the same bytes. With
+    Parquet encoding, hashing and fsync release the GIL, so the writes run beside the next frames'
+    work; feeding the writer frame by frame (not a whole shard at its end) spreads that work evenly
+    and leaves only the last frame's rows and the files' close after the last frame. The writer
+    does what process_shard does, in the same order, so the files are the same bytes. With
     ``threads`` > 1 a frame's six cameras are decoded, resized and encoded on that many threads
     (OpenCV's own pool is held at one thread meanwhile, so the CPUs are not oversubscribed).
     """
     cameras = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="lcps-prep-camera") if threads > 1 else None
+    map_fn = map if cameras is None else cameras.map
     cv_threads = cv2.getNumThreads()
     if cameras is not None:
         cv2.setNumThreads(1)
+    writer = _Writer(records)
     try:
-        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="lcps-prep-write") as writer:
-            pending: tuple[str, Future] | None = None
-            for plan in todo:
-                frames = shard_frames(reader, plan, config, on_frame, map if cameras is None else cameras.map)
-                if pending is not None:
-                    records[pending[0]] = pending[1].result()
-                pending = (plan.name, writer.submit(write_shard, out, plan.name, *frames))
-            if pending is not None:
-                records[pending[0]] = pending[1].result()
+        for plan in todo:
+            stream, skipped = writer.open(out, plan.name), []
+            for index, result in shard_frames(reader, plan, config, map_fn):
+                if isinstance(result, FrameTables):
+                    writer.add(stream, result, index)
+                else:
+                    skipped.append(result)
+                on_frame()
+                writer.settle(QUEUED_FRAMES)
+            writer.close(stream, skipped)
+        writer.settle(0)
+    except BaseException:
+        writer.abort_all()
+        raise
     finally:
+        writer.shutdown()
         if cameras is not None:
             cameras.shutdown()
             cv2.setNumThreads(cv_threads)

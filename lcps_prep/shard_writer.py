@@ -84,23 +84,61 @@ def write_text_atomic(path: Path, text: str) -> None:
         _fsync_replace(tmp, path)
 
 
+def _writer_options(schema: pa.Schema) -> dict[str, Any]:
+    """The ParquetWriter options of every shard file (fixed, so the bytes depend only on the rows)."""
+    return {
+        "compression": {f.name: ("none" if f.type == pa.binary() else COMPRESSION) for f in schema},
+        # Dictionary pages only for strings: on float columns they cost 2x the write time and grow the file.
+        "use_dictionary": [f.name for f in schema if f.type == pa.string()],
+        "write_statistics": True,
+        "write_page_checksum": True,
+    }
+
+
+class _ParquetStream:
+    """One Parquet file written row group by row group into a temporary name beside ``path``.
+
+    ``close`` fsyncs and renames it over ``path``; ``abort`` removes the temporary file.
+    """
+
+    def __init__(self, path: Path, schema: pa.Schema) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = self.path.with_name(f".{self.path.name}.tmp")
+        with _cleaned(self.tmp, self.path):
+            self._writer = pq.ParquetWriter(self.tmp, schema, **_writer_options(schema))
+
+    def write(self, table: pa.Table) -> None:
+        with _cleaned(self.tmp, self.path):
+            self._writer.write_table(table, row_group_size=max(table.num_rows, 1))
+
+    def close(self) -> None:
+        with _cleaned(self.tmp, self.path):
+            self._writer.close()
+            _fsync_replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        try:
+            self._writer.close()
+        except Exception:  # cleanup after a failure that is already being raised; that error is the one to report
+            pass
+        self.tmp.unlink(missing_ok=True)
+
+
 def write_parquet_atomic(path: Path, schema: pa.Schema, row_groups: Sequence[pa.Table]) -> None:
     """Write one Parquet file with exactly one row group per table in ``row_groups`` (empty ones too).
 
     Deterministic for a given pyarrow version: fixed codec, statistics on, no timestamps. Every data
     page carries a CRC32 checksum that readers verify (schemas.verify).
     """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    compression = {f.name: ("none" if f.type == pa.binary() else COMPRESSION) for f in schema}
-    # Dictionary pages only for strings: on float columns they cost 2x the write time and grow the file.
-    dictionary = [f.name for f in schema if f.type == pa.string()]
-    with _cleaned(tmp, path):
-        with pq.ParquetWriter(tmp, schema, compression=compression, use_dictionary=dictionary, write_statistics=True,
-                              write_page_checksum=True) as writer:
-            for table in row_groups:
-                writer.write_table(table, row_group_size=max(table.num_rows, 1))
-        _fsync_replace(tmp, path)
+    stream = _ParquetStream(path, schema)
+    try:
+        for table in row_groups:
+            stream.write(table)
+    except BaseException:
+        stream.abort()
+        raise
+    stream.close()
 
 
 def _frames_table(row: dict[str, Any]) -> pa.Table:
@@ -118,8 +156,87 @@ def _frames_table(row: dict[str, Any]) -> pa.Table:
     return pa.Table.from_arrays(columns, schema=frames_schema)
 
 
+class ShardStream:
+    """A shard written frame by frame: each ``add`` appends the frame's row group to the four tables.
+
+    The files are the bytes ``write_shard`` writes for the same frames (one code path), but a
+    frame's rows leave memory as soon as it is added, and a run can encode them while the next
+    frames are computed instead of all at the shard's end. The files keep temporary names until
+    ``close``; ``abort`` (or a failed write) removes them, so a failure leaves no partial shard.
+    """
+
+    _ORDER = ("points", "alignment", "cameras", "frames")
+
+    def __init__(self, out: Path, shard: str) -> None:
+        self.out, self.shard = Path(out), shard
+        self._files: dict[str, _ParquetStream] = {}
+        try:
+            for table in self._ORDER:
+                self._files[table] = _ParquetStream(table_path(out, table, shard), TABLES[table])
+        except BaseException:
+            self.abort()
+            raise
+        self._tokens: list[str] = []
+        self._counts = {"points": 0, "pairs": 0, "matched_points": 0}
+        self._pairs_per_camera: dict[str, int] = {}
+
+    def add(self, frame: FrameTables, frame_index: int) -> None:
+        """Append one frame as the next row group (row group i = the i-th frame added).
+
+        Args:
+            frame: the frame's tables (frame_rows.build_tables).
+            frame_index: its position in the run's keyframe list (frames.frame_index).
+        """
+        row = frame.frames_row(int(frame_index), self.shard, len(self._tokens))
+        try:
+            for table, rows in (("points", frame.points), ("alignment", frame.alignment), ("cameras", frame.cameras),
+                                ("frames", _frames_table(row))):
+                self._files[table].write(rows)
+        except BaseException:
+            self.abort()
+            raise
+        self._tokens.append(frame.lidar_token)
+        self._counts["points"] += frame.points.num_rows
+        self._counts["pairs"] += frame.alignment.num_rows
+        self._counts["matched_points"] += frame.matched_points
+        for cam, k in frame.pairs_per_camera.items():
+            self._pairs_per_camera[cam] = self._pairs_per_camera.get(cam, 0) + k
+
+    def close(self, skipped: Sequence[dict]) -> dict[str, Any]:
+        """Finish the four files, then write the completion record; returns it.
+
+        Args:
+            skipped: skipped frames of this shard: {"lidar_token", "scene_name", "reason"}.
+        """
+        files = {}
+        try:
+            for table in self._ORDER:
+                self._files[table].close()
+                files[table] = file_digest(self._files[table].path)
+        except BaseException:
+            self.abort()
+            raise
+        record = {
+            "shard": self.shard,
+            "lidar_tokens": list(self._tokens),
+            "frames": len(self._tokens),
+            **self._counts,
+            "pairs_per_camera": dict(self._pairs_per_camera),
+            "skipped": list(skipped),
+            "files": files,
+        }
+        write_text_atomic(progress_path(self.out, self.shard), json.dumps(record, indent=2, sort_keys=True) + "\n")
+        return record
+
+    def abort(self) -> None:
+        """Remove the temporary files of the tables not yet finished (no completion record is written)."""
+        for stream in self._files.values():
+            if stream.tmp.exists():
+                stream.abort()
+
+
 def write_shard(out: Path, shard: str, frames: Sequence[FrameTables], frame_indices: Sequence[int], skipped: Sequence[dict]) -> dict[str, Any]:
-    """Write a shard's four table files, then its completion record.
+    """Write a shard's four table files, then its completion record (a ShardStream fed all frames).
 
     Args:
         out: output folder.
@@ -131,35 +248,10 @@ def write_shard(out: Path, shard: str, frames: Sequence[FrameTables], frame_indi
     Returns:
         The completion record (also written to ``OUT/_progress/<shard>.json``).
     """
-    rows = [ft.frames_row(int(i), shard, rg) for rg, (ft, i) in enumerate(zip(frames, frame_indices))]
-    per_table = {
-        "frames": [_frames_table(r) for r in rows],
-        "points": [ft.points for ft in frames],
-        "alignment": [ft.alignment for ft in frames],
-        "cameras": [ft.cameras for ft in frames],
-    }
-    files = {}
-    for table in ("points", "alignment", "cameras", "frames"):
-        path = table_path(out, table, shard)
-        write_parquet_atomic(path, TABLES[table], per_table[table])
-        files[table] = file_digest(path)
-    pairs_per_camera: dict[str, int] = {}
-    for ft in frames:
-        for cam, k in ft.pairs_per_camera.items():
-            pairs_per_camera[cam] = pairs_per_camera.get(cam, 0) + k
-    record = {
-        "shard": shard,
-        "lidar_tokens": [ft.lidar_token for ft in frames],
-        "frames": len(frames),
-        "points": sum(ft.points.num_rows for ft in frames),
-        "pairs": sum(ft.alignment.num_rows for ft in frames),
-        "matched_points": sum(ft.matched_points for ft in frames),
-        "pairs_per_camera": pairs_per_camera,
-        "skipped": list(skipped),
-        "files": files,
-    }
-    write_text_atomic(progress_path(out, shard), json.dumps(record, indent=2, sort_keys=True) + "\n")
-    return record
+    stream = ShardStream(out, shard)
+    for ft, i in zip(frames, frame_indices):
+        stream.add(ft, i)
+    return stream.close(skipped)
 
 
 def load_completed(out: Path, shard: str, planned_tokens: Sequence[str]) -> dict[str, Any] | None:
@@ -196,5 +288,5 @@ def remove_temporaries(out: Path) -> None:
 
 __all__ = [
     "PROGRESS_DIR", "COMPRESSION", "shard_name", "table_path", "progress_path", "file_digest",
-    "write_text_atomic", "write_parquet_atomic", "write_shard", "load_completed", "remove_temporaries",
+    "write_text_atomic", "write_parquet_atomic", "ShardStream", "write_shard", "load_completed", "remove_temporaries",
 ]

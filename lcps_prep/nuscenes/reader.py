@@ -67,6 +67,7 @@ class NuScenesReader:
         # sample_data and ego_pose (2.6 M records each in trainval) are read for the samples of the
         # scenes asked for, when they are asked for (keyframes), never all of them up front.
         self._sd: dict[str, dict] = {}
+        self._calib_matrices: dict[str, np.ndarray] = {}  # calibrated_sensor token -> its (4, 4) transform
         self._ego: dict[str, dict] = {}
         self._keyframe: dict[tuple[str, str], str] = {}  # (sample_token, channel) -> keyframe sample_data token
         self._loaded_samples: set[str] = set()
@@ -288,9 +289,15 @@ class NuScenesReader:
 
     def _calib_transform(self, sd_token: str, sd: dict) -> np.ndarray:
         token = sd["calibrated_sensor_token"]
+        cached = self._calib_matrices.get(token)
+        if cached is not None:  # a sensor's calibration serves every frame of its scenes
+            return cached
         path = self._paths["calibrated_sensor"]
         rec = resolve(self._calib, token, path, f"sample_data {sd_token!r} field calibrated_sensor_token")
-        return self._transform(rec, f"{path}: calibrated_sensor {token!r}")
+        matrix = self._transform(rec, f"{path}: calibrated_sensor {token!r}")
+        matrix.setflags(write=False)  # shared by the frames that use it
+        self._calib_matrices[token] = matrix
+        return matrix
 
     def _ego_transform(self, sd_token: str, sd: dict) -> np.ndarray:
         token = sd["ego_pose_token"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cli.threads import apply_threads, default_threads, resolve_threads, running_others
+from cli.threads import apply_threads, default_threads, resolve_threads, running_others, running_own
 
 
 @pytest.fixture(autouse=True)
@@ -70,3 +70,43 @@ def test_threads_option_on_the_cli(tmp_path) -> None:
     ok = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "d"), "--preset", "test", "--scenes", "scene-0061",
                                   "--keyframes", "1", "--threads", "1"])
     assert ok.exit_code == 0, ok.output
+
+
+def test_running_others_does_not_count_this_process_s_own_threads(tmp_path) -> None:
+    # A library's pool spinning in this process (numpy's OpenBLAS after its start) is no other job.
+    loadavg = tmp_path / "loadavg"
+    loadavg.write_text("0.50 0.40 0.30 3/412 9876\n")
+    tasks = tmp_path / "task"
+    for tid, state in (("100", "R"), ("101", "R"), ("102", "S")):
+        (tasks / tid).mkdir(parents=True)
+        (tasks / tid / "stat").write_text(f"{tid} (python 3) {state} 1 100 100 0 -1 4194560\n")  # a name with a space
+    assert running_own(str(tasks)) == 2
+    assert running_others(str(loadavg), samples=3, interval_s=0.0, tasks=str(tasks)) == 1
+    assert running_own(str(tmp_path / "absent")) == 1  # unreadable: the caller only
+    assert running_own() >= 1  # this process, for real
+
+
+
+def test_lcps_prep_sizes_the_thread_pools_before_numpy_starts(tmp_path) -> None:
+    # numpy's OpenBLAS pool is sized at numpy's import: lcps-prep must have chosen its threads first.
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import cli.prep\n"
+        "seen = []\n"
+        "def record(threads, torch=True, numpy_blas=None):\n"
+        "    seen.append(('numpy' in sys.modules, numpy_blas))\n"
+        "    raise SystemExit(0)\n"
+        "cli.prep.apply_threads = record\n"
+        "for command in (['nuscenes', '--root', 'r', '--out', 'o'], ['semantickitti', '--root', 'r', '--out', 'o']):\n"
+        "    try:\n"
+        "        cli.prep.app(command)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print(seen)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tmp_path.parent,
+                         env={**__import__("os").environ, "PYTHONPATH": str(__import__("pathlib").Path(__file__).resolve().parents[2])})
+    assert out.stdout.strip() == "[(False, 1), (False, 1)]", out.stdout + out.stderr

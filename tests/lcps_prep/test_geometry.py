@@ -183,3 +183,30 @@ def test_functions_do_not_modify_inputs():
     compose_cam_from_lidar(m, m, m, m)
     for x, y in zip(inputs, before):
         np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("where, delta, rigid", [
+    ((0, 1), 5e-7, True),     # off-diagonal of R R^T: |error| <= 1e-6
+    ((0, 1), 3e-6, False),
+    ((1, 1), 5e-6, True),     # diagonal: <= 1e-6 + 1e-5 (np.allclose's atol + rtol * 1)
+    ((1, 1), 2e-5, False),
+    ((3, 0), 5e-9, True),     # last row [0, 0, 0, 1]: zeros within 1e-8, the 1 within 1e-8 + 1e-5
+    ((3, 0), 2e-8, False),
+    ((3, 3), 1e-5, True),
+    ((3, 3), 2e-5, False),
+])
+def test_rigidity_tolerance_is_np_allclose(where, delta, rigid):
+    m = np.eye(4)
+    if where[0] < 3:
+        # Perturb the rotation so that R R^T deviates from I by about delta at ``where``.
+        m[where[0], where[1]] += delta if where[0] != where[1] else delta / 2
+    else:
+        m[where] += delta
+    rot = m[:3, :3]
+    expected = np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) and np.allclose(m[3], [0, 0, 0, 1])
+    assert expected == rigid
+    if rigid:
+        invert_transform(m)
+    else:
+        with pytest.raises(ValueError, match="not rigid"):
+            invert_transform(m)

@@ -161,3 +161,53 @@ def test_a_run_without_progress_bar_imports_neither_tqdm_nor_pandas(tmp_path: Pa
             "loaded = sorted({'tqdm', 'pandas'} & set(sys.modules))\nassert not loaded, loaded\n")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
     assert (tmp_path / "out" / "manifest.json").is_file()
+
+
+def _leftovers(out: Path) -> list[str]:
+    return sorted(str(p.relative_to(out)) for p in out.rglob(".*.tmp"))
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_frame_failing_mid_shard_leaves_the_shards_before_it_and_no_partial_files(
+        tmp_path: Path, fake_nuscenes, threads: int) -> None:
+    # Frames are added to their shard's files as they are done (ShardStream): a failure in the
+    # middle of shard 1 must leave shard 0 complete, nothing of shard 1, and resume to the full run.
+    root = fake_nuscenes(scenes=(("scene-0061", 5),))
+    bad = next((root / "samples" / "LIDAR_TOP").glob("scene-0061-s3-*"))
+    good = bad.read_bytes()
+    bad.write_bytes(b"\0" * 7)
+    cfg = PrepConfig(root=str(root), frames_per_shard=2)
+    out = tmp_path / "out"
+    with pytest.raises(PrepError, match=bad.name):
+        run_prep(cfg, out, threads=threads, progress=False)
+    assert sorted(p.name for p in (out / "_progress").glob("part-*.json")) == ["part-00000.json"]
+    assert not (out / "points" / "part-00001.parquet").exists() and _leftovers(out) == []
+    bad.write_bytes(good)
+    again = run_prep(cfg, out, threads=threads, progress=False)
+    assert (again.shards_written, again.shards_reused) == (2, 1)
+    run_prep(cfg, tmp_path / "ref", threads=threads, progress=False)
+    assert folder_bytes(out) == folder_bytes(tmp_path / "ref")
+
+
+def test_a_failing_write_stops_the_run_with_its_error_and_leaves_no_partial_files(
+        tmp_path: Path, fake_nuscenes, monkeypatch) -> None:
+    import errno
+
+    from lcps_prep import shard_writer
+
+    root = fake_nuscenes(scenes=(("scene-0061", 5),))
+    real_add, calls = shard_writer.ShardStream.add, []
+
+    def add(self, frame, index):
+        calls.append(index)
+        if len(calls) == 3:  # the first frame of the second shard: the disk is full
+            raise OSError(errno.ENOSPC, "No space left on device", str(self.out))
+        real_add(self, frame, index)
+
+    monkeypatch.setattr(shard_writer.ShardStream, "add", add)
+    out = tmp_path / "out"
+    with pytest.raises(OSError, match="No space left"):
+        run_prep(PrepConfig(root=str(root), frames_per_shard=2), out, threads=2, progress=False)
+    assert not (out / "manifest.json").exists()
+    assert sorted(p.name for p in (out / "_progress").glob("part-*.json")) == ["part-00000.json"]
+    assert _leftovers(out) == [] and not (out / "points" / "part-00001.parquet").exists()
