@@ -13,8 +13,7 @@ import fcntl
 import json
 import multiprocessing as mp
 import time
-from collections import deque
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ from lcps_prep.records import FrameRef, LidarFrame
 from lcps_prep.shard_writer import (
     PROGRESS_DIR, ShardStream, load_completed, progress_path, remove_temporaries, shard_name, write_text_atomic,
 )
+from lcps_prep.write_queue import QUEUED_FRAMES, WriteQueue
 from schemas.manifest import MANIFEST_NAME, Manifest, write_manifest
 from schemas.tables import TABLES
 
@@ -159,60 +159,6 @@ def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out:
     return stream.close(skipped)
 
 
-QUEUED_FRAMES = 4
-"""Frames computed but not yet added to their shard files that a run holds at most (the writer's backlog)."""
-
-
-class _Writer:
-    """One thread running the shard writes in submission order; once a write fails, later ones do not run.
-
-    ``settle`` re-raises the first failure in the caller's thread; a shard whose writes stopped
-    there never gets a completion record, and ``abort_all`` removes every unfinished shard's files.
-    """
-
-    def __init__(self, records: dict[str, dict]) -> None:
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lcps-prep-write")
-        self._backlog: deque[tuple[str | None, Future]] = deque()
-        self._streams: list[ShardStream] = []
-        self._failed = False
-        self._records = records
-
-    def _run(self, fn: Callable, *args: Any) -> Any:
-        if self._failed:
-            raise RuntimeError("not run: an earlier write of this run failed")
-        try:
-            return fn(*args)
-        except BaseException:
-            self._failed = True
-            raise
-
-    def open(self, out: Path, shard: str) -> ShardStream:
-        stream = ShardStream(out, shard)
-        self._streams.append(stream)
-        return stream
-
-    def add(self, stream: ShardStream, frame: FrameTables, index: int) -> None:
-        self._backlog.append((None, self._pool.submit(self._run, stream.add, frame, index)))
-
-    def close(self, stream: ShardStream, skipped: list[dict]) -> None:
-        self._backlog.append((stream.shard, self._pool.submit(self._run, stream.close, skipped)))
-
-    def settle(self, limit: int) -> None:
-        """Wait until at most ``limit`` writes are pending, re-raising the first failure; records finished shards."""
-        while len(self._backlog) > limit:
-            shard, task = self._backlog.popleft()
-            result = task.result()
-            if shard is not None:
-                self._records[shard] = result
-
-    def abort_all(self) -> None:
-        """After the queued writes, remove the temporary files of every shard not finished."""
-        self._pool.submit(lambda: [s.abort() for s in self._streams]).result()
-
-    def shutdown(self) -> None:
-        self._pool.shutdown()
-
-
 def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: PrepConfig, out: Path,
                     records: dict[str, dict], on_frame: Callable[[], None], threads: int) -> None:
     """Shards one after another; each frame is added to its shard's files on a writer thread.
@@ -229,7 +175,7 @@ def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: Prep
     cv_threads = cv2.getNumThreads()
     if cameras is not None:
         cv2.setNumThreads(1)
-    writer = _Writer(records)
+    writer = WriteQueue(records)
     try:
         for plan in todo:
             stream, skipped = writer.open(out, plan.name), []
