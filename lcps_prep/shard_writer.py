@@ -95,10 +95,13 @@ def _writer_options(schema: pa.Schema) -> dict[str, Any]:
     }
 
 
-class _ParquetStream:
+class ParquetStream:
     """One Parquet file written row group by row group into a temporary name beside ``path``.
 
-    ``close`` fsyncs and renames it over ``path``; ``abort`` removes the temporary file.
+    Each ``write`` adds exactly one row group (empty tables too). Deterministic for a given pyarrow
+    version: fixed codec, statistics on, no timestamps; every data page carries a CRC32 checksum that
+    readers verify (schemas.verify). ``close`` fsyncs and renames the file over ``path``; ``abort``
+    removes the temporary file.
     """
 
     def __init__(self, path: Path, schema: pa.Schema) -> None:
@@ -123,22 +126,6 @@ class _ParquetStream:
         except Exception:  # cleanup after a failure that is already being raised; that error is the one to report
             pass
         self.tmp.unlink(missing_ok=True)
-
-
-def write_parquet_atomic(path: Path, schema: pa.Schema, row_groups: Sequence[pa.Table]) -> None:
-    """Write one Parquet file with exactly one row group per table in ``row_groups`` (empty ones too).
-
-    Deterministic for a given pyarrow version: fixed codec, statistics on, no timestamps. Every data
-    page carries a CRC32 checksum that readers verify (schemas.verify).
-    """
-    stream = _ParquetStream(path, schema)
-    try:
-        for table in row_groups:
-            stream.write(table)
-    except BaseException:
-        stream.abort()
-        raise
-    stream.close()
 
 
 def _frames_table(row: dict[str, Any]) -> pa.Table:
@@ -169,10 +156,10 @@ class ShardStream:
 
     def __init__(self, out: Path, shard: str) -> None:
         self.out, self.shard = Path(out), shard
-        self._files: dict[str, _ParquetStream] = {}
+        self._files: dict[str, ParquetStream] = {}
         try:
             for table in self._ORDER:
-                self._files[table] = _ParquetStream(table_path(out, table, shard), TABLES[table])
+                self._files[table] = ParquetStream(table_path(out, table, shard), TABLES[table])
         except BaseException:
             self.abort()
             raise
@@ -288,5 +275,5 @@ def remove_temporaries(out: Path) -> None:
 
 __all__ = [
     "PROGRESS_DIR", "COMPRESSION", "shard_name", "table_path", "progress_path", "file_digest",
-    "write_text_atomic", "write_parquet_atomic", "ShardStream", "write_shard", "load_completed", "remove_temporaries",
+    "write_text_atomic", "ParquetStream", "ShardStream", "write_shard", "load_completed", "remove_temporaries",
 ]

@@ -68,11 +68,13 @@ def test_building_and_writing_a_frame_never_imports_pandas(tmp_path: Path) -> No
     code = (
         "import sys, numpy as np, pyarrow as pa\n"
         "from lcps_prep import arrow_arrays\n"
-        "from lcps_prep.shard_writer import _frames_table, write_parquet_atomic\n"
+        "from lcps_prep.shard_writer import ParquetStream, _frames_table\n"
         "from schemas.tables import frames_schema\n"
         "row = dict(lidar_token='t', sample_token='s', scene_name='scene-0061', frame_index=0, timestamp=1, num_points=2,\n"
         "           num_pairs=1, num_cameras=6, global_from_lidar=[0.0] * 16, shard='part-00000', row_group=0)\n"
-        f"write_parquet_atomic(__import__('pathlib').Path({str(tmp_path / 'f.parquet')!r}), frames_schema, [_frames_table(row)])\n"
+        f"stream = ParquetStream(__import__('pathlib').Path({str(tmp_path / 'f.parquet')!r}), frames_schema)\n"
+        "stream.write(_frames_table(row))\n"
+        "stream.close()\n"
         "assert 'pandas' not in sys.modules, 'pandas was imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)

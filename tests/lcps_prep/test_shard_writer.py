@@ -9,7 +9,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from lcps_prep.shard_writer import (
-    file_digest, load_completed, progress_path, remove_temporaries, write_parquet_atomic, write_shard,
+    ParquetStream, file_digest, load_completed, progress_path, remove_temporaries, write_shard,
 )
 from schemas.tables import points_schema
 
@@ -25,8 +25,11 @@ def _points(n: int, token: str) -> pa.Table:
 
 def test_one_row_group_per_table_including_empty_and_bytes_repeat(tmp_path: Path) -> None:
     groups = [_points(3, "a"), _points(0, "b"), _points(2, "c")]
-    write_parquet_atomic(tmp_path / "one.parquet", points_schema, groups)
-    write_parquet_atomic(tmp_path / "two.parquet", points_schema, groups)
+    for name in ("one.parquet", "two.parquet"):
+        stream = ParquetStream(tmp_path / name, points_schema)
+        for table in groups:
+            stream.write(table)
+        stream.close()
     f = pq.ParquetFile(tmp_path / "one.parquet")
     assert [f.metadata.row_group(i).num_rows for i in range(f.num_row_groups)] == [3, 0, 2]
     assert f.read_row_group(2).column("lidar_token").to_pylist() == ["c", "c"]
