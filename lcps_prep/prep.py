@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import functools
 import json
 import multiprocessing as mp
 import time
@@ -29,7 +30,7 @@ from lcps_prep.records import FrameRef, LidarFrame
 from lcps_prep.shard_writer import (
     PROGRESS_DIR, ShardStream, load_completed, progress_path, remove_temporaries, shard_name, write_text_atomic,
 )
-from lcps_prep.write_queue import QUEUED_FRAMES, WriteQueue
+from lcps_prep.write_queue import WriteQueue
 from schemas.manifest import MANIFEST_NAME, Manifest, write_manifest
 from schemas.tables import TABLES
 
@@ -144,19 +145,27 @@ def process_shard(reader: FrameReader, plan: ShardPlan, config: PrepConfig, out:
     Returns:
         The shard's completion record (raises PrepError under on_error='fail'; the shard is then not written).
     """
-    stream, skipped = ShardStream(out, plan.name), []
+    stream = ShardStream(out, plan.name)
     try:
-        for index, result in shard_frames(reader, plan, config):
-            if isinstance(result, FrameTables):
-                stream.add(result, index)
-            else:
-                skipped.append(result)
-            if on_frame is not None:
-                on_frame()
+        skipped = _add_frames(shard_frames(reader, plan, config), stream.add, on_frame)
     except BaseException:
         stream.abort()
         raise
     return stream.close(skipped)
+
+
+def _add_frames(frames: Iterator[tuple[int, FrameTables | dict]], add: Callable[[FrameTables, int], None],
+                on_frame: Callable[[], None] | None) -> list[dict]:
+    """``add(tables, index)`` for each frame shard_frames produced, ``on_frame()`` after each; returns the skipped ones."""
+    skipped = []
+    for index, result in frames:
+        if isinstance(result, FrameTables):
+            add(result, index)
+        else:
+            skipped.append(result)
+        if on_frame is not None:
+            on_frame()
+    return skipped
 
 
 def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: PrepConfig, out: Path,
@@ -178,14 +187,8 @@ def _run_in_process(reader: FrameReader, todo: Sequence[ShardPlan], config: Prep
     writer = WriteQueue(records)
     try:
         for plan in todo:
-            stream, skipped = writer.open(out, plan.name), []
-            for index, result in shard_frames(reader, plan, config, map_fn):
-                if isinstance(result, FrameTables):
-                    writer.add(stream, result, index)
-                else:
-                    skipped.append(result)
-                on_frame()
-                writer.settle(QUEUED_FRAMES)
+            stream = writer.open(out, plan.name)
+            skipped = _add_frames(shard_frames(reader, plan, config, map_fn), functools.partial(writer.add, stream), on_frame)
             writer.close(stream, skipped)
         writer.settle(0)
     except BaseException:

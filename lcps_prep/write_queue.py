@@ -44,8 +44,9 @@ class WriteQueue:
         return stream
 
     def add(self, stream: ShardStream, frame: FrameTables, index: int) -> None:
-        """Queue ``stream.add(frame, index)``."""
+        """Queue ``stream.add(frame, index)``, then wait until at most QUEUED_FRAMES writes are pending."""
         self._backlog.append((None, self._pool.submit(self._run, stream.add, frame, index)))
+        self.settle(QUEUED_FRAMES)
 
     def close(self, stream: ShardStream, skipped: list[dict]) -> None:
         """Queue ``stream.close(skipped)``; ``settle`` puts its completion record into ``records[shard]``."""
