@@ -27,7 +27,9 @@ NUSCENES_CHALLENGE = (
     "pedestrian", "traffic_cone", "trailer", "truck", "driveable_surface", "other_flat",
     "sidewalk", "terrain", "manmade", "vegetation",
 )
-"""nuScenes lidarseg/panoptic challenge classes; 0 is ignore, things 1..10, stuff 11..16."""
+"""nuScenes lidarseg/panoptic challenge classes; 0 is ignore for the benchmark (noise and the unmapped
+general classes: void in every answer, but trained as a class, docs/design.md, Losses), things 1..10,
+stuff 11..16."""
 
 _CHALLENGE_FROM_GENERAL = {
     9: 1, 14: 2, 15: 3, 16: 3, 17: 4, 18: 5, 21: 6, 2: 7, 3: 7, 4: 7, 6: 7,
@@ -41,7 +43,8 @@ SEMANTICKITTI_CLASSES = (
     "motorcyclist", "road", "parking", "sidewalk", "other-ground", "building", "fence",
     "vegetation", "trunk", "terrain", "pole", "traffic-sign",
 )
-"""SemanticKITTI train ids; 0 is ignore, things 1..8, stuff 9..19."""
+"""SemanticKITTI train ids; 0 is ignore for the benchmark (unlabelled / outlier: void in every answer,
+but trained as a class, docs/design.md, Losses), things 1..8, stuff 9..19."""
 
 SEMANTICKITTI_LEARNING_MAP = {
     0: 0, 1: 0, 52: 0, 99: 0, 10: 1, 252: 1, 11: 2, 15: 3, 18: 4, 258: 4,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -44,6 +45,10 @@ class ShardDataset(Dataset):
         load_alignment: read the point-camera pairs (cheap; off gives zero pairs).
         augment: training augmentation, or None (evaluation). It needs a per-sample seed: index the
             dataset with ``(frame_index, seed)`` (what ``FrameSampler`` yields).
+        labels: which labels ``sem`` / ``inst`` hold: ``"eval"`` (the benchmark's ground truth:
+            nuScenes semantics from the panoptic file) or ``"train"`` (what the official code trains
+            on: nuScenes semantics from lidarseg, SemanticKITTI instances keyed by the raw label;
+            ``LabelMapper.training_nuscenes`` / ``training_semantickitti``; docs/design.md, Losses).
 
     Indexing with an int returns the frame unaugmented; ``(index, seed)`` augments it with a
     ``torch.Generator`` seeded by ``seed`` (so the result does not depend on worker count or order).
@@ -55,7 +60,11 @@ class ShardDataset(Dataset):
         load_images: bool = False,
         load_alignment: bool = True,
         augment: AugmentConfig | None = None,
+        labels: Literal["eval", "train"] = "eval",
     ) -> None:
+        if labels not in ("eval", "train"):
+            raise ValueError(f"ShardDataset labels={labels!r}; expected 'eval' or 'train'.")
+        self.label_mode = labels
         self.folder = Path(folder)
         self._reader: ShardReader | None = _open_reader(self.folder)
         self.manifest: Manifest = self._reader.manifest
@@ -166,10 +175,12 @@ class ShardDataset(Dataset):
                 raise ValueError(f"{where}: column {name!r} is partly null ({col.null_count} of {pts.num_rows}).")
             return col.to_numpy()
 
+        train = self.label_mode == "train"
         if self.labels.label_source == "nuscenes":
-            return self.labels.map_nuscenes(column("panoptic"), column("lidarseg"), where)
+            mapping = self.labels.training_nuscenes if train else self.labels.map_nuscenes
+            return mapping(column("panoptic"), column("lidarseg"), where)
         raw = column("raw_label")
-        mapped = self.labels.map_semantickitti(raw, where)
+        mapped = (self.labels.training_semantickitti if train else self.labels.map_semantickitti)(raw, where)
         if mapped is None:
             return None
         # The official evaluator keys segments by the whole uint32 label (lcps_model.infer.export.semantickitti).

@@ -107,3 +107,42 @@ class LabelMapper:
         sem = self.vocabulary.map_raw(raw & 0xFFFF).report(where).classes
         inst = np.where(self.vocabulary.is_thing(sem), (raw >> 16) * self.num_classes + sem, 0)
         return sem, inst
+
+    def training_nuscenes(self, panoptic: np.ndarray | None, lidarseg: np.ndarray | None,
+                          where: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """nuScenes training labels, as the official code trains (docs/design.md, Losses): the semantic
+        class from **lidarseg** (noise is class 0, a trained class), the instance from the panoptic file.
+
+        A point that lidarseg calls a thing but that lies outside every box (panoptic value 0) is a
+        thing point without an instance: it trains the semantics and no instance target.
+
+        Args:
+            panoptic: (N,) uint16 ``general*1000+instance`` or None.
+            lidarseg: (N,) uint8 general class or None (without it the semantics come from panoptic).
+            where: names the frame in warnings.
+
+        Returns:
+            (sem, inst) (N,) int64 each: challenge class, and for points of a thing class the panoptic
+            value (0 for stuff, noise and points outside every box); None when the frame has no labels.
+        """
+        if lidarseg is None:
+            return self.map_nuscenes(panoptic, None, where)
+        sem = self.vocabulary.map_raw(lidarseg.astype(np.int64)).report(where).classes
+        if panoptic is None:
+            return sem, np.zeros_like(sem)
+        return sem, np.where(self.vocabulary.is_thing(sem), panoptic.astype(np.int64), 0)
+
+    def training_semantickitti(self, raw_label: np.ndarray | None, where: str = "frame") -> tuple[np.ndarray, np.ndarray] | None:
+        """SemanticKITTI training labels, as the official code trains: the train id (noise, class 0, a
+        trained class), and for thing points the whole uint32 raw label as the instance key (so car and
+        moving-car with the same instance bits are two instances, and thing points without instance
+        bits form one group per raw class, both as in the official targets).
+
+        Returns:
+            (sem, inst) (N,) int64; None without labels.
+        """
+        if raw_label is None:
+            return None
+        raw = raw_label.astype(np.int64)
+        sem = self.vocabulary.map_raw(raw & 0xFFFF).report(where).classes
+        return sem, np.where(self.vocabulary.is_thing(sem), raw, 0)

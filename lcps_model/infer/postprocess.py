@@ -29,12 +29,17 @@ class PostprocessConfig:
         top_k: at most this many centres per frame.
         fog_threshold: with a FOG head, BEV cells whose foreground softmax probability exceeds this
             are foreground (0.5: the official argmax).
+        noise_void: a point whose noise logit beats every real class is void in the panoptic answer
+            (the model was trained with noise as a class: every preset); False for models whose
+            noise row was never trained (the noise logit never wins). The semantic (lidarseg) answer
+            is the best real class either way.
     """
 
     threshold: float = 0.1
     kernel: int = 5
     top_k: int = 100
     fog_threshold: float = 0.5
+    noise_void: bool = True
 
 
 def fog_foreground(fog_logits: Tensor, threshold: float = 0.5) -> Tensor:
@@ -218,7 +223,8 @@ def frame_panoptic(out, b: int, rows: slice, sem_point: Tensor, thing_classes: S
     Args:
         out: the batch's ``lcps_model.nn.network.NetOutput``.
         b: the frame; rows: its point rows in the batch.
-        sem_point: (N,) int64 semantic class of every point of the batch (best non-ignore class).
+        sem_point: (N,) int64 semantic class of every point of the batch (best real class, or the
+            void class for points predicted as noise: ``PostprocessConfig.noise_void``).
         thing_classes: thing class ids; void_class: the class of thing points without an instance.
         post: the post-processing settings (``threshold``, ``kernel``, ``top_k``, ``fog_threshold``).
         official: the official post-processing (``lcps_model.infer.postprocess_official``; the

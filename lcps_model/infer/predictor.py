@@ -48,8 +48,9 @@ class FramePrediction:
         index: position of the frame in the dataset.
         token: LiDAR token (nuScenes sample_data token; KITTI 'SS_NNNNNN').
         semantic: (N,) int64 best non-ignore class of each point (the lidarseg answer).
-        panoptic_class: (N,) int64 class after panoptic grouping: thing points without an instance
-            are the ignore class (void), instance points take their instance's majority class.
+        panoptic_class: (N,) int64 class after panoptic grouping: points predicted as noise (with
+            ``PostprocessConfig.noise_void``) and thing points without an instance are the ignore
+            class (void), instance points take their instance's majority class.
         instance: (N,) int64 instance id, 1..K in the frame, 0 for stuff and void points.
         truth: the frame's labels when the shards have them, else None.
     """
@@ -80,6 +81,19 @@ def semantic_from_logits(logits: Tensor, ignore_index: int) -> Tensor:
     masked = logits.clone()
     masked[:, ignore_index] = float("-inf")
     return masked.argmax(dim=1)
+
+
+def noise_points(logits: Tensor, ignore_index: int) -> Tensor:
+    """(N,) bool: the noise logit ``ignore_index`` is strictly above every real class's (a tie goes
+    to the real class: noise is the last class of the official order).
+
+    Args:
+        logits: (N, M) float point logits.
+        ignore_index: the noise class row.
+    """
+    masked = logits.clone()
+    masked[:, ignore_index] = float("-inf")
+    return logits[:, ignore_index] > masked.max(dim=1).values
 
 
 @dataclass(frozen=True)
@@ -137,12 +151,17 @@ class Predictor:
         (semantic, panoptic_class, instance), each (N_b,) int64 on the CPU; instance ids 1..K per frame."""
         out = self.net(network_input(batch, self.uses_camera))
         sem = semantic_from_logits(out.point_logits, self.ignore_index)
+        panoptic_input = sem
+        if self.post.noise_void:
+            panoptic_input = torch.where(noise_points(out.point_logits, self.ignore_index),
+                                         torch.full_like(sem, self.ignore_index), sem)
         official = getattr(self.net.cfg, "compat", "lcps") == "official"
         offsets = batch.offsets.tolist()
         results = []
         for b in range(batch.batch_size):
             rows = slice(offsets[b], offsets[b + 1])
-            psem, pinst = frame_panoptic(out, b, rows, sem, self.things, self.ignore_index, self.post, official)
+            psem, pinst = frame_panoptic(out, b, rows, panoptic_input, self.things, self.ignore_index, self.post,
+                                         official)
             results.append((sem[rows].cpu(), psem.cpu(), pinst.cpu()))
         return results
 
@@ -215,4 +234,4 @@ def _truth(batch: Batch, rows: slice) -> FrameTruth | None:
                       eval_instance=eval_inst)
 
 
-__all__ = ["FramePrediction", "FrameTruth", "Predictor", "semantic_from_logits"]
+__all__ = ["FramePrediction", "FrameTruth", "Predictor", "noise_points", "semantic_from_logits"]

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 FUSION_MODES: tuple[str, ...] = ("none", "sc", "pvp")
 """``ModelConfig.fusion`` values: no image branch, simple concatenation, point-to-voxel propagation."""
@@ -88,7 +89,8 @@ class ModelConfig:
 
     Attributes:
         grid: the cylindrical voxel grid.
-        num_classes: M semantic classes including the ignore class 0.
+        num_classes: M semantic classes including class 0 (noise: a trained class, void in the
+            answers; docs/design.md, Losses).
         thing_classes: class ids that have instances (used by targets and post-processing).
         point_mlp: output widths of the point MLP layers (9 -> 64 -> 128 -> 256 -> 256); the last
             layer has no BN/ReLU and its width is the per-point feature dim used by fusion.
@@ -137,6 +139,12 @@ class ModelConfig:
             CAM normalisation and frame-wide regions; PVP's theta_im query, +theta_im residual,
             all-axis wrap and zero keys; ``lcps_model.infer.postprocess_official``; the noise class
             predicted). The presets ``nuscenes-official`` and ``semantickitti-official`` use it.
+        pvp_attn_dropout: dropout on PVP's attention weights in training (official
+            ``nn.MultiheadAttention(dropout=0.1)``); 0 disables it. Identity in eval.
+        point_bn: BatchNorm statistics of the point MLP in training: "scan" (official: the MLP
+            runs once per scan, so each scan is normalised by its own statistics and the running
+            statistics are updated once per scan) or "batch" (over every point of the batch).
+            Eval uses the running statistics either way.
         pvp_layer_scale: None (paper: ``theta = Att + theta_p``) or the initial value of a learnt
             per-channel scale on PVP's attention term (LayerScale, ``theta = gamma * Att +
             theta_p``); a small value starts the fused model close to the LiDAR-only one, so
@@ -167,6 +175,8 @@ class ModelConfig:
     pvp_layer_scale: float | None = None
     compress_negative_slope: float = 0.0
     compat: str = "lcps"
+    pvp_attn_dropout: float = 0.1
+    point_bn: Literal["scan", "batch"] = "scan"
 
     def __post_init__(self) -> None:
         for name in ("thing_classes", "point_mlp", "backbone_channels", "bev_unet_channels"):
@@ -214,6 +224,10 @@ class ModelConfig:
         _check(self.compat in COMPAT_MODES, f"ModelConfig.compat must be one of {COMPAT_MODES}; got {self.compat!r}")
         _check(self.compat == "lcps" or self.pvp_layer_scale is None,
                "ModelConfig.compat='official' computes the official PVP, which has no LayerScale; set pvp_layer_scale=None")
+        _check(0.0 <= self.pvp_attn_dropout < 1.0,
+               f"ModelConfig.pvp_attn_dropout must lie in [0, 1); got {self.pvp_attn_dropout!r}")
+        _check(self.point_bn in ("scan", "batch"),
+               f"ModelConfig.point_bn must be 'scan' or 'batch'; got {self.point_bn!r}")
         _check(self.pvp_layer_scale is None or self.pvp_layer_scale > 0.0,
                f"ModelConfig.pvp_layer_scale must be None or > 0; got {self.pvp_layer_scale!r}")
 

@@ -57,6 +57,18 @@ class PointBatch:
         """Device of the point tensors."""
         return self.xyz.device
 
+    def scan_sizes(self) -> list[int]:
+        """Points per frame, in frame order (one host read; the collated batches keep each frame's
+        points contiguous).
+
+        Raises:
+            ValueError: the frames' points are interleaved (``batch_index`` decreases somewhere).
+        """
+        if self.num_points > 1 and bool((self.batch_index[1:] < self.batch_index[:-1]).any()):
+            raise ValueError("PointBatch.batch_index is not sorted: per-scan layers need each frame's points "
+                             "contiguous (as collate_frames lays them out).")
+        return torch.bincount(self.batch_index, minlength=self.batch_size).tolist()
+
     def to(self, device: torch.device | str) -> "PointBatch":
         """A copy with the point tensors on ``device``; subclasses must move their own tensor fields."""
         return replace(self, xyz=self.xyz.to(device), intensity=self.intensity.to(device),

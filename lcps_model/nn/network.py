@@ -90,7 +90,7 @@ class LCPSNet(nn.Module):
     def __init__(self, cfg: ModelConfig, image_weights: str | os.PathLike | None = None):
         super().__init__()
         self.cfg = cfg
-        self.encoder = CylinderEncoder(cfg.point_mlp, cfg.voxel_feature_dim)
+        self.encoder = CylinderEncoder(cfg.point_mlp, cfg.voxel_feature_dim, per_scan_bn=cfg.point_bn == "scan")
         self.fusion = LCPSFusion(cfg) if cfg.uses_images else None
         if image_weights is not None:
             if self.fusion is None:
@@ -116,9 +116,12 @@ class LCPSNet(nn.Module):
         """Stage 1: cylindrical cells and input features of ``batch`` (no parameters)."""
         return cylindrical_voxelize(batch.xyz, batch.intensity, batch.batch_index, self.cfg.grid)
 
-    def encode(self, voxels: CylinderVoxels) -> EncodedPoints:
-        """Stage 2: (N, 256) point features and (V, 128) cylinder-stream voxel features."""
-        return self.encoder(voxels.point_features, voxels.point_voxel, voxels.num_voxels)
+    def encode(self, voxels: CylinderVoxels, scan_sizes: list[int] | None = None) -> EncodedPoints:
+        """Stage 2: (N, 256) point features and (V, 128) cylinder-stream voxel features.
+
+        ``scan_sizes`` (points per scan, ``PointBatch.scan_sizes``) gives the point MLP its per-scan
+        BatchNorm in training (``ModelConfig.point_bn``)."""
+        return self.encoder(voxels.point_features, voxels.point_voxel, voxels.num_voxels, scan_sizes)
 
     def align(self, batch: PointBatch, point_labels: Optional[Tensor] = None) -> Optional[PairFeatures]:
         """Stage 3: image features of the batch's point-camera pairs; None for the LiDAR-only model.
@@ -193,7 +196,7 @@ class LCPSNet(nn.Module):
         if batch.num_points == 0:
             raise ValueError("PointBatch has no points; the network needs at least one point per batch")
         voxels = self.voxelize(batch)
-        encoded = self.encode(voxels)
+        encoded = self.encode(voxels, batch.scan_sizes() if self.training and self.cfg.point_bn == "scan" else None)
         pairs = self.align(batch, point_labels)
         voxel_features = self.fuse(encoded.voxel_features, encoded.point_features, batch, voxels, pairs)
         trunk = self.backbone.forward_trunk(self.compress(voxel_features), voxels.voxel_indices, batch.batch_size)

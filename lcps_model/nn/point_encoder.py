@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 from torch import Tensor, nn
 
 from lcps_model.nn.voxelize import POINT_FEATURE_DIM
@@ -34,8 +35,9 @@ class PointMLP(nn.Module):
     BN, ReLU, 256->256.
     """
 
-    def __init__(self, widths: tuple[int, ...], in_dim: int = POINT_FEATURE_DIM):
+    def __init__(self, widths: tuple[int, ...], in_dim: int = POINT_FEATURE_DIM, per_scan: bool = True):
         super().__init__()
+        self.per_scan = per_scan
         layers: list[nn.Module] = [nn.BatchNorm1d(in_dim)]
         prev = in_dim
         for w in widths[:-1]:
@@ -45,9 +47,21 @@ class PointMLP(nn.Module):
         self.net = nn.Sequential(*layers)
         self.out_dim = widths[-1]
 
-    def forward(self, point_features: Tensor) -> Tensor:
-        """(N, 9) float32 input features -> (N, widths[-1]) float32 point features."""
-        return self.net(point_features)
+    def forward(self, point_features: Tensor, scan_sizes: list[int] | None = None) -> Tensor:
+        """(N, 9) float32 input features -> (N, widths[-1]) float32 point features.
+
+        Args:
+            point_features: (N, 9) float32, the rows of each scan contiguous.
+            scan_sizes: points per scan, in row order (sum N). With ``per_scan`` in training the MLP
+                runs once per scan (official ``PPmodel`` per scan: BatchNorm statistics of that scan
+                alone); None or eval mode: one pass over all rows.
+        """
+        if not (self.per_scan and self.training and scan_sizes is not None and len(scan_sizes) > 1):
+            return self.net(point_features)
+        parts = torch.split(point_features, scan_sizes)
+        # An empty scan has nothing to normalise; its (0, C) slot keeps the row order.
+        outs = [self.net(part) if part.shape[0] else part.new_zeros((0, self.out_dim)) for part in parts]
+        return torch.cat(outs, dim=0)
 
 
 @dataclass(frozen=True)
@@ -67,22 +81,24 @@ class EncodedPoints:
 class CylinderEncoder(nn.Module):
     """Point MLP, per-voxel max of the point features, then Linear to the cylinder-stream width."""
 
-    def __init__(self, point_mlp: tuple[int, ...], voxel_feature_dim: int):
+    def __init__(self, point_mlp: tuple[int, ...], voxel_feature_dim: int, per_scan_bn: bool = True):
         super().__init__()
-        self.point_mlp = PointMLP(point_mlp)
+        self.point_mlp = PointMLP(point_mlp, per_scan=per_scan_bn)
         self.voxel_proj = nn.Linear(point_mlp[-1], voxel_feature_dim)
 
-    def forward(self, point_features: Tensor, point_voxel: Tensor, num_voxels: int) -> EncodedPoints:
+    def forward(self, point_features: Tensor, point_voxel: Tensor, num_voxels: int,
+                scan_sizes: list[int] | None = None) -> EncodedPoints:
         """Encode points and pool them into their voxels.
 
         Args:
             point_features: (N, 9) float32 from ``cylindrical_voxelize``.
             point_voxel: (N,) int64 voxel row of each point; every row in ``[0, V)`` has a point.
             num_voxels: V.
+            scan_sizes: points per scan (``PointMLP.forward``), or None.
 
         Returns:
             ``EncodedPoints`` with (N, 256) point and (V, 128) voxel features at paper sizes.
         """
-        feats = self.point_mlp(point_features)
+        feats = self.point_mlp(point_features, scan_sizes)
         pooled = scatter_max(feats, point_voxel, num_voxels)  # (V, 256)
         return EncodedPoints(point_features=feats, voxel_features=self.voxel_proj(pooled))

@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from lcps_model.nn.config import ModelConfig, model_preset, preset_family, preset_names
 from lcps_model.config_io import apply_overrides, build_dataclass
@@ -45,9 +45,17 @@ class TrainConfig:
         max_steps: optimiser steps of the whole run, or None to use ``epochs``.
         batch_size: frames per step per process (paper: 2 per GPU).
         lr: Adam learning rate (paper: 0.004).
-        lr_decay_at: fraction of the run after which the rate is multiplied by ``lr_decay_factor``
-            (paper: epoch 100 of 120).
-        lr_decay_factor: paper: 0.1 (0.004 -> 0.0004).
+        lr_schedule: "paper" (the paper's words: one decay by ``lr_decay_factor`` after
+            ``lr_decay_at`` of the run, whatever its length) or "official" (the official code:
+            MultiStepLR at the epochs ``lr_milestone_epochs``, x ``lr_milestone_gamma`` each,
+            stepped per epoch; the official runs stop before epoch 120 (nuScenes, one decay to 0.002)
+            and 30 (SemanticKITTI, no decay)). docs/design.md, Training.
+        lr_decay_at: with "paper": fraction of the run after which the rate is multiplied by
+            ``lr_decay_factor`` (paper: epoch 100 of 120).
+        lr_decay_factor: with "paper": 0.1 (0.004 -> 0.0004).
+        lr_milestone_epochs: with "official": the epochs at which the rate is multiplied by
+            ``lr_milestone_gamma`` (official [100, 150, 200]).
+        lr_milestone_gamma: with "official": 0.5.
         weight_decay: Adam weight decay.
         grad_clip: clip the gradient norm to this value, or None.
         seed: seeds the weights, the frame order, the augmentation and the training draws (DropBlock).
@@ -70,8 +78,11 @@ class TrainConfig:
     max_steps: int | None = None
     batch_size: int = 2
     lr: float = 0.004
+    lr_schedule: Literal["paper", "official"] = "paper"
     lr_decay_at: float = 100.0 / 120.0
     lr_decay_factor: float = 0.1
+    lr_milestone_epochs: tuple[int, ...] = (100, 150, 200)
+    lr_milestone_gamma: float = 0.5
     weight_decay: float = 0.0
     grad_clip: float | None = None
     seed: int = 0
@@ -96,6 +107,21 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name}={value!r} must be a positive integer.")
         if not self.lr > 0:
             raise ValueError(f"TrainConfig.lr={self.lr} must be > 0.")
+        object.__setattr__(self, "lr_milestone_epochs", tuple(self.lr_milestone_epochs))
+        if self.lr_schedule not in ("paper", "official"):
+            raise ValueError(f"TrainConfig.lr_schedule={self.lr_schedule!r}; expected 'paper' or 'official'.")
+        if any(not isinstance(e, int) or e < 1 for e in self.lr_milestone_epochs) or \
+                list(self.lr_milestone_epochs) != sorted(self.lr_milestone_epochs):
+            raise ValueError(f"TrainConfig.lr_milestone_epochs={self.lr_milestone_epochs!r} must be increasing "
+                             "positive epochs.")
+        if not 0.0 < self.lr_milestone_gamma <= 1.0 or not 0.0 < self.lr_decay_factor <= 1.0:
+            raise ValueError(f"TrainConfig.lr_milestone_gamma={self.lr_milestone_gamma} and lr_decay_factor="
+                             f"{self.lr_decay_factor} must lie in (0, 1].")
+        if (self.loss.noise == "trained") != self.postprocess.noise_void:
+            raise ValueError(f"TrainConfig: loss.noise={self.loss.noise!r} with postprocess.noise_void="
+                             f"{self.postprocess.noise_void}: a model that trains the noise class predicts it "
+                             "(void), one that ignores it never does; set both (loss.noise=ignored with "
+                             "postprocess.noise_void=false).")
         if not 0.0 < self.lr_decay_at <= 1.0:
             raise ValueError(f"TrainConfig.lr_decay_at={self.lr_decay_at} must be a run fraction in (0, 1].")
         if self.workers < 0:
@@ -110,19 +136,47 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
-        """Inverse of ``to_dict`` (unknown keys are an error)."""
+        """Inverse of ``to_dict`` (unknown keys are an error).
+
+        A config written before the official training recipe (its ``loss`` block has no ``noise``)
+        is read with that era's behaviour for every field added since (:data:`LEGACY_TRAINING`), so
+        its checkpoints predict as they were trained and a resume continues the same run.
+        """
         if isinstance(data, dict) and isinstance(data.get("model"), str):
             raise ValueError(f"TrainConfig: 'model' is the preset name {data['model']!r}, the layout of runs written "
                              "before the model config moved into the run config; rebuild the run with "
                              f"`lcps-train --preset {data['model']}` (its weights still load for evaluation).")
+        if isinstance(data, dict) and isinstance(data.get("loss"), dict) and "noise" not in data["loss"]:
+            data = _with_legacy(data)
         return build_dataclass(cls, data, "TrainConfig")
 
 
-# Schedules per dataset family (the paper's for the datasets; a short CPU one for tiny).
+LEGACY_TRAINING: dict[str, dict[str, Any]] = {
+    "loss": {"noise": "ignored"},
+    "postprocess": {"noise_void": False},
+    "model": {"pvp_attn_dropout": 0.0, "point_bn": "batch"},
+}
+"""Values of the fields added with the official training recipe, as configs written before it behaved."""
+
+
+def _with_legacy(data: dict[str, Any]) -> dict[str, Any]:
+    out = dict(data)
+    for block, fields_ in LEGACY_TRAINING.items():
+        if isinstance(out.get(block), dict):
+            out[block] = {**fields_, **out[block]}
+    return out
+
+
+# Schedules per dataset family (the paper's for the datasets; a short CPU one for tiny), and the
+# official code's for the -official presets.
 _SCHEDULES: dict[str, dict[str, Any]] = {
     "nuscenes": {},
     "semantickitti": {},
     "tiny": {"epochs": 2, "workers": 0, "log_every": 1, "checkpoint_every": 50},
+}
+_OFFICIAL_SCHEDULES: dict[str, dict[str, Any]] = {
+    "nuscenes": {"lr_schedule": "official", "epochs": 120},
+    "semantickitti": {"lr_schedule": "official", "epochs": 30},
 }
 
 
@@ -137,13 +191,17 @@ def run_preset(name: str) -> TrainConfig:
     Args:
         name: a model preset (``lcps_model.nn.config.model_preset``): "nuscenes" / "semantickitti"
             (full LCPS, paper schedule: 120 epochs, batch 2, Adam 0.004 decayed x0.1 after 100/120
-            of the run), any ablation row such as "nuscenes-baseline", the "-official" presets,
-            or "tiny[-row]" (CPU tests and the demo: 2 epochs, no worker processes).
+            of the run), any ablation row such as "nuscenes-baseline", the "-official" presets
+            (the official schedule: MultiStepLR [100, 150, 200] x0.5 per epoch, 120 epochs for
+            nuScenes and 30 for SemanticKITTI), or "tiny[-row]" (CPU tests and the demo: 2 epochs,
+            no worker processes).
 
     Raises:
         ValueError: unknown name, listing the valid ones.
     """
-    return TrainConfig(model=model_preset(name), **_SCHEDULES[preset_family(name)])
+    family = preset_family(name)
+    schedule = _OFFICIAL_SCHEDULES[family] if name.endswith("-official") else _SCHEDULES[family]
+    return TrainConfig(model=model_preset(name), **schedule)
 
 
 def with_dataset(cfg: TrainConfig, classes: dict[str, Any]) -> TrainConfig:

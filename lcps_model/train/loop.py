@@ -33,7 +33,7 @@ from lcps_model.train.checkpoint import load_checkpoint, restore_rng_state, rng_
 from lcps_model.train.config import TrainConfig, check_dataset
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
 from lcps_model.train.run_folder import append_metrics, check_resume_shards, prepare_fresh_run, truncate_metrics
-from lcps_model.train.schedule import step_decay
+from lcps_model.train.schedule import build_scheduler
 from lcps_model.train.step import NonFiniteLoss, train_step
 from lcps_model.train.tensorboard import TensorBoardLog
 from lcps_model.train.warm_start import warm_start_from_file
@@ -123,7 +123,7 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     check_dataset(cfg, classes, str(train_folder))
     model_cfg, loss_cfg = cfg.model, cfg.loss
     train_ds = ShardDataset(train_folder, load_images=model_cfg.uses_images,
-                            augment=cfg.augment if cfg.use_augment else None)
+                            augment=cfg.augment if cfg.use_augment else None, labels="train")
     val_ds = None
     if val_folder is not None:
         val_ds = ShardDataset(val_folder, load_images=model_cfg.uses_images)
@@ -141,7 +141,7 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     sampler = FrameSampler(len(train_ds), ctx.world_size, ctx.rank, shuffle=True, seed=cfg.seed)
     steps_per_epoch = math.ceil(sampler.num_samples / cfg.batch_size)
     total_steps = cfg.max_steps if cfg.max_steps is not None else cfg.epochs * steps_per_epoch
-    scheduler = step_decay(optimizer, total_steps, cfg.lr_decay_at, cfg.lr_decay_factor)
+    scheduler = build_scheduler(optimizer, cfg, total_steps, steps_per_epoch)
 
     resolved = {"train": cfg.to_dict(), "train_shards": str(train_folder),
                 "val_shards": None if val_folder is None else str(val_folder), "world_size": ctx.world_size,

@@ -9,7 +9,6 @@ from typing import Callable
 import torch
 from torch import nn
 
-from lcps_model.nn.polar_grid import bev_cells
 from lcps_model.nn.config import ModelConfig
 from lcps_model.data.collate import Batch, network_input
 from lcps_model.train.losses import LossConfig, LossTerms, panoptic_loss
@@ -31,7 +30,8 @@ def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg:
     Returns:
         (loss terms, raw network output). With SARA the terms include L_2D: the cross-entropy of
         the pixel-classifier logits of every pair that reached the image branch against its
-        point's label (``sem_labels[out.pair_point]``, ignore class skipped), weight
+        point's label (``sem_labels[out.pair_point]``; noise skipped only when ``loss_cfg.noise`` is
+        "ignored"), weight
         ``loss_cfg.pixel_weight``; with FOG the BCE term, weight ``loss_cfg.fog_weight``.
 
     Raises:
@@ -41,17 +41,16 @@ def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg:
         raise ValueError(f"frames {batch.tokens} have no labels; training needs labelled shards.")
     out: NetOutput = net(network_input(batch, model_cfg.uses_images), point_labels=batch.sem_labels)
     sem_voxel = voxel_labels(out.point_voxel, batch.sem_labels, out.voxel_logits.shape[0], model_cfg.num_classes,
-                             ignore_index=loss_cfg.ignore_index)
+                             ignore_index=loss_cfg.ignore_index, noise_trained=loss_cfg.noise == "trained")
     things = torch.tensor(model_cfg.thing_classes, dtype=torch.int64, device=batch.sem_labels.device)
-    grid = model_cfg.grid
     targets = bev_instance_targets(
-        bev_cells(batch.points.xyz, grid),
+        batch.points.xyz[:, :2],
         out.point_grid_index[:, :2],
         batch.points.batch_index,
         batch.inst_labels,
         torch.isin(batch.sem_labels, things),
         batch.batch_size,
-        (grid.shape[0], grid.shape[1]),
+        model_cfg.grid,
     )
     pixel_labels = None if out.pair_logits is None else batch.sem_labels[out.pair_point]
     terms = panoptic_loss(out.voxel_logits, sem_voxel, out.center, out.offset, targets, fog_logits=out.fog,

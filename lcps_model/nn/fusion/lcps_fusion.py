@@ -82,7 +82,8 @@ class LCPSFusion(nn.Module):
         image_dim = 2 * c if cfg.sara else c
         if self.mode == "pvp":
             self.pair_proj = nn.Linear(cfg.point_feature_dim + image_dim, cfg.voxel_feature_dim)
-            self.pvp = PVP(cfg.voxel_feature_dim, cfg.pvp_heads, layer_scale=cfg.pvp_layer_scale)
+            self.pvp = PVP(cfg.voxel_feature_dim, cfg.pvp_heads, layer_scale=cfg.pvp_layer_scale,
+                           attn_dropout=cfg.pvp_attn_dropout)
         else:
             self.concat = SimpleConcat(cfg.point_feature_dim, image_dim, cfg.point_feature_dim)
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from lcps_model.nn.fusion.fused_pairs import CameraSlots
@@ -143,6 +144,7 @@ def official_pvp(pvp: PVP, theta_p: Tensor, theta_im: Tensor, im_rows: Tensor, i
         k = pvp.k_proj(y).view(y.shape[0], 27, heads, d)  # no key bias: it cancels in the softmax
         v = pvp.v_proj(y).view(y.shape[0], 27, heads, d)
         w = torch.softmax((q * k).sum(-1) / math.sqrt(d), dim=1)  # (Q, 27, H)
+        w = F.dropout(w, pvp.attn_dropout, pvp.training)  # nn.MultiheadAttention's attention dropout
         att = (w[..., None] * v).sum(1).reshape(x.shape[0], -1)  # (Q, C)
         out.append(pvp.out_proj(att))
     attn = torch.cat(out) if out else theta_im

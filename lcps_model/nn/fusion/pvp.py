@@ -60,7 +60,7 @@ class _ChunkState:
     """Forward quantities of one query chunk, recomputed in backward (nothing is kept between chunks)."""
 
     def __init__(self, x: Tensor, y: Tensor, pq: Tensor, num_q: int, wq: Tensor, bq: Tensor, wk: Tensor,
-                 wv: Tensor, bv: Tensor, heads: int, scale: float):
+                 wv: Tensor, bv: Tensor, heads: int, scale: float, keep: Tensor | None = None):
         c = x.shape[1]
         d = c // heads
         self.x, self.y, self.pq = x, y, pq
@@ -73,8 +73,18 @@ class _ChunkState:
         w = logits.sub_(seg_max[pq]).exp_()
         denom = w.new_zeros((num_q, heads)).index_add_(0, pq, w)
         self.w = w.div_(denom[pq])  # (Ec, H) softmax weights
-        self.s = y.new_zeros((num_q, heads, c)).index_add_(0, pq, self.w[:, :, None] * y[:, None, :])
-        self.att = torch.einsum("qhc,hdc->qhd", self.s, wv.view(heads, d, c)) + bv.view(heads, d)
+        # Attention dropout (training): the dropped weights no longer sum to 1, so the value bias
+        # is scaled by their sum instead of being added once.
+        self.keep = keep
+        self.wd = self.w if keep is None else self.w * keep
+        self.s = y.new_zeros((num_q, heads, c)).index_add_(0, pq, self.wd[:, :, None] * y[:, None, :])
+        self.att = torch.einsum("qhc,hdc->qhd", self.s, wv.view(heads, d, c))
+        if keep is None:
+            self.wsum = None
+            self.att = self.att + bv.view(heads, d)
+        else:
+            self.wsum = self.wd.new_zeros((num_q, heads)).index_add_(0, pq, self.wd)  # (Q, H)
+            self.att = self.att + self.wsum[:, :, None] * bv.view(heads, d)
 
     def output(self, wo: Tensor, bo: Tensor) -> Tensor:
         """(Q, C) ``W_o att + b_o``, before the layer scale (backward needs it only for gamma)."""
@@ -89,24 +99,24 @@ class _PVPAttention(torch.autograd.Function):
     @staticmethod
     def forward(ctx, theta_p: Tensor, theta_im: Tensor, rows: Tensor, pair_q: Tensor, pair_k: Tensor,
                 wq: Tensor, bq: Tensor, wk: Tensor, wv: Tensor, bv: Tensor, wo: Tensor, bo: Tensor,
-                gamma: Tensor | None, heads: int, chunk: int) -> Tensor:
+                gamma: Tensor | None, keep: Tensor | None, heads: int, chunk: int) -> Tensor:
         scale = 1.0 / math.sqrt(theta_p.shape[1] // heads)
         out = theta_p.clone()
         bounds = _chunk_bounds(pair_q, rows.shape[0], chunk)
         with torch.no_grad():
             for qa, qb, pa, pb in bounds:
                 st = _ChunkState(theta_p[rows[qa:qb]], theta_im[pair_k[pa:pb]], pair_q[pa:pb] - qa, qb - qa,
-                                 wq, bq, wk, wv, bv, heads, scale)
+                                 wq, bq, wk, wv, bv, heads, scale, None if keep is None else keep[pa:pb])
                 o = st.output(wo, bo)
                 out.index_add_(0, rows[qa:qb], o if gamma is None else o * gamma)
-        ctx.save_for_backward(theta_p, theta_im, rows, pair_q, pair_k, wq, bq, wk, wv, bv, wo, bo, gamma)
+        ctx.save_for_backward(theta_p, theta_im, rows, pair_q, pair_k, wq, bq, wk, wv, bv, wo, bo, gamma, keep)
         ctx.heads, ctx.bounds, ctx.scale = heads, bounds, scale
         return out
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_out: Tensor):
-        theta_p, theta_im, rows, pair_q, pair_k, wq, bq, wk, wv, bv, wo, bo, gamma = ctx.saved_tensors
+        theta_p, theta_im, rows, pair_q, pair_k, wq, bq, wk, wv, bv, wo, bo, gamma, keep = ctx.saved_tensors
         heads, scale = ctx.heads, ctx.scale
         c = theta_p.shape[1]
         d = c // heads
@@ -119,7 +129,7 @@ class _PVPAttention(torch.autograd.Function):
         for qa, qb, pa, pb in ctx.bounds:
             rows_c, keys_c = rows[qa:qb], pair_k[pa:pb]
             st = _ChunkState(theta_p[rows_c], theta_im[keys_c], pair_q[pa:pb] - qa, qb - qa,
-                             wq, bq, wk, wv, bv, heads, scale)
+                             wq, bq, wk, wv, bv, heads, scale, None if keep is None else keep[pa:pb])
             g = grad_out[rows_c]  # (Q, C)
             if gamma is not None:
                 d_gamma += (g * st.output(wo, bo)).sum(0)
@@ -129,14 +139,20 @@ class _PVPAttention(torch.autograd.Function):
             grads["bo"] += g.sum(0)
             d_att = (g @ wo).view(-1, heads, d)  # (Q, H, d)
             grads["wv"] += torch.einsum("qhd,qhc->hdc", d_att, st.s).reshape(c, c)
-            grads["bv"] += d_att.sum(0).reshape(c)
             d_s = torch.einsum("qhd,hdc->qhc", d_att, wv_h)  # (Q, H, C)
             d_s_pair = d_s[st.pq]  # (Ec, H, C)
             d_w = (d_s_pair * st.y[:, None, :]).sum(-1)  # (Ec, H)
-            # Softmax backward: dlogit_e = w_e (dw_e - sum_e' w_e' dw_e'), and sum_e' w_e' dw_e' = <ds, s>.
-            delta = (d_s * st.s).sum(-1)  # (Q, H)
+            if st.keep is None:
+                grads["bv"] += d_att.sum(0).reshape(c)
+                # Softmax backward: dlogit_e = w_e (dw_e - sum_e' w_e' dw_e'), and sum_e' w_e' dw_e' = <ds, s>.
+                delta = (d_s * st.s).sum(-1)  # (Q, H)
+            else:
+                grads["bv"] += (d_att * st.wsum[:, :, None]).sum(0).reshape(c)
+                bv_h = bv.view(heads, d)
+                d_w = (d_w + (d_att * bv_h).sum(-1)[st.pq]) * st.keep  # through wd = w * keep
+                delta = d_w.new_zeros(st.wsum.shape).index_add_(0, st.pq, st.w * d_w)
             d_logit = (d_w - delta[st.pq]).mul_(st.w).mul_(scale)  # (Ec, H)
-            d_y = (st.w[:, :, None] * d_s_pair).sum(1) + (d_logit[:, :, None] * st.a[st.pq]).sum(1)
+            d_y = (st.wd[:, :, None] * d_s_pair).sum(1) + (d_logit[:, :, None] * st.a[st.pq]).sum(1)
             d_im.index_add_(0, keys_c, d_y)
             d_a = torch.zeros_like(st.a).index_add_(0, st.pq, d_logit[:, :, None] * st.y[:, None, :])
             grads["wk"] += torch.einsum("qhd,qhc->hdc", st.q, d_a).reshape(c, c)
@@ -145,7 +161,7 @@ class _PVPAttention(torch.autograd.Function):
             grads["bq"] += d_q.sum(0)
             d_p.index_add_(0, rows_c, d_q @ wq)
         return (d_p, d_im, None, None, None, grads["wq"], grads["bq"], grads["wk"], grads["wv"], grads["bv"],
-                grads["wo"], grads["bo"], d_gamma, None, None)
+                grads["wo"], grads["bo"], d_gamma, None, None, None)
 
 
 class PVP(nn.Module):
@@ -162,13 +178,20 @@ class PVP(nn.Module):
 
     ``layer_scale`` (None: off, the paper's form) adds a learnt (dim,) scale ``gamma`` initialised
     to that value: ``out = theta_p + gamma * W_o MHA(...)`` (LayerScale, Touvron et al. 2021).
+
+    ``attn_dropout`` (official 0.1) drops attention weights in training as ``nn.MultiheadAttention``
+    does: each (query, key, head) weight is zeroed with that probability and the kept ones scaled
+    by ``1 / (1 - p)``; the mask comes from torch's global RNG (seeded by the training run).
     """
 
     def __init__(self, dim: int = 128, heads: int = 2, chunk_pairs: int | None = None,
-                 layer_scale: float | None = None):
+                 layer_scale: float | None = None, attn_dropout: float = 0.0):
         super().__init__()
         if dim <= 0 or heads <= 0 or dim % heads:
             raise ValueError(f"PVP needs dim divisible by heads (both positive), got dim={dim}, heads={heads}")
+        if not 0.0 <= attn_dropout < 1.0:
+            raise ValueError(f"PVP attn_dropout must lie in [0, 1), got {attn_dropout}")
+        self.attn_dropout = float(attn_dropout)
         if chunk_pairs is not None and chunk_pairs <= 0:
             raise ValueError(f"chunk_pairs must be positive, got {chunk_pairs}")
         self.dim, self.heads, self.head_dim = dim, heads, dim // heads
@@ -219,7 +242,15 @@ class PVP(nn.Module):
         return _PVPAttention.apply(
             theta_p, theta_im, rows, pair_q, pair_k, self.q_proj.weight, self.q_proj.bias, self.k_proj.weight,
             self.v_proj.weight, self.v_proj.bias, self.out_proj.weight, self.out_proj.bias, self.gamma,
-            self.heads, self.chunk_size(theta_p.device))
+            self.dropout_keep(pair_q.shape[0], theta_p), self.heads, self.chunk_size(theta_p.device))
+
+    def dropout_keep(self, num_pairs: int, like: Tensor) -> Tensor | None:
+        """(E, heads) scaled keep mask of the attention dropout (0 or ``1 / (1 - p)``), or None in
+        eval mode or without dropout."""
+        if not self.training or self.attn_dropout == 0.0:
+            return None
+        p = self.attn_dropout
+        return like.new_empty((num_pairs, self.heads)).bernoulli_(1.0 - p).div_(1.0 - p)
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         # Checkpoints from before k_proj lost its bias carry "k_proj.bias": it never changed the

@@ -11,8 +11,10 @@ centre and offset terms, but multiplies them into already-reduced means, so they
   instance have target 0);
 * FOG: 10 x the 2-class cross-entropy averaged over **occupied** cells (``fog_mask="occupied"``;
   the official hard-codes the 10);
-* semantics: CE + Lovasz-softmax over labelled voxels (weight 1); L_2D: CE of the pixel
-  classifier's logits (weight 1; the official applies CE to softmax outputs, a defect).
+* semantics: CE + Lovasz-softmax over every voxel (weight 1), the noise class included as a
+  trained class (``noise="trained"``, the official code and the paper's "1 class for noisy
+  labels"); L_2D: CE of the pixel classifier's logits at every pair, noise included (weight 1;
+  the official applies CE to softmax outputs, a defect).
 
 Named alternatives: ``masked`` (the masks the official code intends: offset L1 per cell, |d_rho| +
 |d_phi|, averaged over the cells of thing instances; FOG over all cells, weight 1) and ``occupied``
@@ -35,7 +37,12 @@ from lcps_model.train.targets import BevTargets
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Loss weights and masks (see the module docstring for the masking semantics)."""
+    """Loss weights and masks (see the module docstring for the masking semantics).
+
+    ``noise``: "trained" (every preset): the noise class (``ignore_index``, class 0) is a class
+    like the others in the semantic CE, Lovasz and L_2D, and voxel labels take the official vote;
+    "ignored": noise points are no target (runs written before noise was trained).
+    """
 
     sem_weight: float = 1.0
     center_weight: float = 100.0
@@ -46,10 +53,16 @@ class LossConfig:
     center_mask: Literal["all", "occupied"] = "all"
     offset_mask: Literal["all", "thing_cells"] = "all"
     fog_mask: Literal["occupied", "all"] = "occupied"
+    noise: Literal["trained", "ignored"] = "trained"
+
+    @property
+    def semantic_ignore(self) -> int | None:
+        """The label the semantic terms skip: None when noise is trained, else ``ignore_index``."""
+        return None if self.noise == "trained" else self.ignore_index
 
     def __post_init__(self) -> None:
         allowed = {"center_mask": ("all", "occupied"), "offset_mask": ("all", "thing_cells"),
-                   "fog_mask": ("occupied", "all")}
+                   "fog_mask": ("occupied", "all"), "noise": ("trained", "ignored")}
         for name, options in allowed.items():
             if getattr(self, name) not in options:
                 raise ValueError(f"LossConfig.{name}={getattr(self, name)!r}; expected one of "
@@ -109,8 +122,11 @@ def _masked_mean(values: Tensor, mask: Tensor | None) -> Tensor:
     return kept.sum() / mask.sum().clamp_min(1)
 
 
-def _cross_entropy(logits: Tensor, labels: Tensor, ignore_index: int) -> Tensor:
-    """Mean CE over non-ignored rows; exact zero (with graph) when every row is ignored."""
+def _cross_entropy(logits: Tensor, labels: Tensor, ignore_index: int | None) -> Tensor:
+    """Mean CE over non-ignored rows (every row when ``ignore_index`` is None); exact zero (with
+    graph) when no row is left."""
+    if ignore_index is None:
+        return F.cross_entropy(logits, labels) if labels.numel() else logits.sum() * 0.0
     if not bool((labels != ignore_index).any()):
         return logits.sum() * 0.0
     return F.cross_entropy(logits, labels, ignore_index=ignore_index)
@@ -156,9 +172,9 @@ def panoptic_loss(
     _check_map("center_pred", center_pred, (b, 1, r, p))
     _check_map("offset_pred", offset_pred, (b, 2, r, p))
 
-    sem_ce = _cross_entropy(sem_logits, sem_labels, config.ignore_index)
+    sem_ce = _cross_entropy(sem_logits, sem_labels, config.semantic_ignore)
     sem_lovasz = lovasz_softmax(F.softmax(sem_logits, dim=1), sem_labels,
-                                ignore_index=config.ignore_index)
+                                ignore_index=config.semantic_ignore)
 
     center_mask = targets.occupied if config.center_mask == "occupied" else None
     center = _masked_mean((center_pred - targets.center) ** 2, center_mask)
@@ -183,7 +199,7 @@ def panoptic_loss(
         if pixel_labels is None or pixel_labels.shape != pixel_logits.shape[:1]:
             raise ValueError("pixel_labels (Q,) must accompany pixel_logits (Q, M); got "
                              f"{None if pixel_labels is None else tuple(pixel_labels.shape)}")
-        pixel = _cross_entropy(pixel_logits, pixel_labels, config.ignore_index)
+        pixel = _cross_entropy(pixel_logits, pixel_labels, config.semantic_ignore)
         total = total + config.pixel_weight * pixel
 
     return LossTerms(total=total, sem_ce=sem_ce, sem_lovasz=sem_lovasz, center=center,

@@ -112,3 +112,31 @@ def test_decoded_images_are_the_stored_jpegs_in_rgb_planes():
     small = cv2.imencode(".jpg", pictures[0][:6])[1].tobytes()
     with pytest.raises(ValueError, match="differ in size"):
         _decode_images([blobs[0], small], [0, 1], 2, "here")
+
+
+def test_training_labels_are_the_official_ones():
+    # nuScenes: semantics from lidarseg (a car point outside every box is a car without instance),
+    # instances from panoptic; SemanticKITTI: the whole raw label keys a thing instance.
+    mapper = LabelMapper.from_classes(nuscenes_class_info())
+    panoptic = np.array([17003, 0, 24000, 17003, 0], dtype=np.uint16)
+    lidarseg = np.array([17, 17, 24, 17, 0], dtype=np.uint8)
+    sem, inst = mapper.training_nuscenes(panoptic, lidarseg, "t")
+    assert sem.tolist() == [4, 4, 11, 4, 0] and inst.tolist() == [17003, 0, 0, 17003, 0]
+    eval_sem, _ = mapper.map_nuscenes(panoptic, lidarseg, "t")
+    assert eval_sem.tolist() == [4, 0, 11, 4, 0]  # the benchmark's truth comes from panoptic
+    assert mapper.training_nuscenes(None, lidarseg, "t")[1].tolist() == [0] * 5
+    assert mapper.training_nuscenes(panoptic, None, "t")[0].tolist() == eval_sem.tolist()
+    kitti = LabelMapper.from_classes(semantickitti_class_info())
+    raw = np.array([10 | (5 << 16), 252 | (5 << 16), 10, 40 | (3 << 16), 0], dtype=np.uint32)
+    sem, inst = kitti.training_semantickitti(raw)
+    assert sem.tolist() == [1, 1, 1, 9, 0]
+    assert inst.tolist() == [10 | (5 << 16), 252 | (5 << 16), 10, 0, 0]
+
+
+def test_dataset_label_mode(tmp_path):
+    folder = write_tiny_shards(tmp_path / "s", num_frames=1)
+    train = ShardDataset(folder, labels="train")[0]
+    ev = ShardDataset(folder)[0]
+    assert train.sem.shape == ev.sem.shape and train.inst.shape == ev.inst.shape
+    with pytest.raises(ValueError, match="labels='test'"):
+        ShardDataset(folder, labels="test")

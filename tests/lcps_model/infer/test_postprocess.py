@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
 from lcps_model.infer.postprocess import find_centers, group_instances, panoptic_from_predictions
+from lcps_model.nn.config import GridConfig
 from lcps_model.train.targets import bev_instance_targets
 
 R, P = 16, 30
@@ -128,8 +131,11 @@ def test_round_trip_from_ground_truth_targets():
     pts[:, 1] = torch.remainder(pts[:, 1], P)
     ids = torch.arange(3).repeat_interleave(12) * 1000 + 300
     grid_rp = pts.floor().long()
-    t = bev_instance_targets(pts, grid_rp, torch.zeros(36, dtype=torch.long), ids,
-                             torch.ones(36, dtype=torch.bool), 1, (R, P))
+    grid = GridConfig(shape=(R, P, 1), rho_range=(0.0, float(R)))
+    phi = pts[:, 1].double() * (2 * math.pi / P) - math.pi
+    xy = torch.stack([pts[:, 0].double() * torch.cos(phi), pts[:, 0].double() * torch.sin(phi)], dim=1).float()
+    t = bev_instance_targets(xy, grid_rp, torch.zeros(36, dtype=torch.long), ids,
+                             torch.ones(36, dtype=torch.bool), 1, grid)
     sem = torch.full((36,), 4)
     out_sem, inst = panoptic_from_predictions(sem, grid_rp, t.center[0, 0], t.offset[0], [4])
     assert torch.equal(out_sem, sem)

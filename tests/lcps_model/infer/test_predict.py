@@ -124,3 +124,33 @@ def test_fused_checkpoint_predicts_with_images(tmp_path):
     for a, b in zip(one, two):  # SARA / PVP results of a frame do not depend on its batch company
         assert np.array_equal(a.semantic, b.semantic) and np.array_equal(a.instance, b.instance)
         assert a.num_points == 120 and (a.semantic >= 1).all()
+
+
+
+def test_predicted_noise_is_void_in_the_panoptic_answer_and_never_in_lidarseg(monkeypatch):
+    import lcps_model.infer.predictor as predictor_module
+    from lcps_model.infer.postprocess import PostprocessConfig
+    from lcps_model.infer.predictor import noise_points
+
+    logits = torch.tensor([[9.0, 1.0, 3.0, 2.0],   # noise is best: void in the panoptic answer
+                           [0.0, 5.0, 1.0, 1.0],   # a thing without a centre: void too
+                           [3.0, 1.0, 3.0, 1.0],   # noise ties a real class: the real class wins
+                           [0.0, -1.0, -1.0, 4.0]])
+    assert noise_points(logits, 0).tolist() == [True, False, False, False]
+    out = SimpleNamespace(point_logits=logits, point_grid_index=torch.zeros(4, 3, dtype=torch.long),
+                          center=torch.zeros(1, 1, 4, 6), offset=torch.zeros(1, 2, 4, 6), fog=None)
+
+    class Net(torch.nn.Module):
+        cfg = SimpleNamespace(uses_images=False, compat="lcps")
+
+        def forward(self, batch):
+            return out
+
+    monkeypatch.setattr(predictor_module, "network_input", lambda b, images: b)
+    batch = SimpleNamespace(offsets=torch.tensor([0, 4]), batch_size=1)
+    classes = {"things": [1], "ignore_index": 0, "names": ["noise", "a", "b", "c"]}
+    sem, panoptic_class, _ = Predictor(net=Net(), classes=classes, post=PostprocessConfig()).predict_batch(batch)[0]
+    assert sem.tolist() == [2, 1, 2, 3]  # lidarseg: always a real class
+    assert panoptic_class.tolist() == [0, 0, 2, 3]
+    never = Predictor(net=Net(), classes=classes, post=PostprocessConfig(noise_void=False)).predict_batch(batch)[0]
+    assert never[1].tolist() == [2, 0, 2, 3]  # a model that never trained noise: the best real class

@@ -223,3 +223,55 @@ def test_state_dict_with_the_old_key_bias_loads_and_gives_the_same_output(module
     other.load_state_dict(old)  # strict: the old key is dropped, nothing else is missing
     torch.testing.assert_close(other(theta_p, p_idx, theta_im, im_idx, GRID),
                                module(theta_p, p_idx, theta_im, im_idx, GRID), rtol=0, atol=0)
+
+
+def test_attention_dropout_gradcheck_and_matches_a_dense_masked_attention():
+    # Training with attn_dropout: the chunked backward (the dropped weights no longer sum to 1, so
+    # the value bias scales with their sum) against finite differences; the mask is reseeded on
+    # every call so gradcheck sees one function.
+    module = PVP(dim=4, heads=2, chunk_pairs=5, attn_dropout=0.4).double().train()
+    theta_p, p_idx, theta_im, im_idx = make_case(9, n_p=14, n_im=12, dim=4)
+    names = [n for n, _ in module.named_parameters()]
+    params = tuple(p.detach().clone().requires_grad_(True) for _, p in module.named_parameters())
+
+    def run(tp, ti, *ps):
+        torch.manual_seed(11)
+        return torch.func.functional_call(module, dict(zip(names, ps)), (tp, p_idx, ti, im_idx, GRID))
+
+    inputs = (theta_p.requires_grad_(True), theta_im.requires_grad_(True)) + params
+    assert torch.autograd.gradcheck(run, inputs)
+    # Some weights were dropped: the training output differs from eval, and eval equals the naive loop.
+    with torch.no_grad():
+        train_out = run(theta_p, theta_im, *params)
+        module.eval()
+        assert not torch.allclose(train_out, module(theta_p, p_idx, theta_im, im_idx, GRID))
+        assert torch.allclose(module(theta_p, p_idx, theta_im, im_idx, GRID),
+                              naive_pvp(module, theta_p, p_idx, theta_im, im_idx), atol=1e-12)
+
+
+def test_attention_dropout_equals_multihead_attention_semantics():
+    # Per (query, head): out = W_o (sum_e m_e w_e (W_v y_e + b_v)) + b_o with m_e in {0, 1/(1-p)}.
+    torch.manual_seed(0)
+    module = PVP(dim=4, heads=2, attn_dropout=0.5).double().train()
+    theta_p, p_idx, theta_im, im_idx = make_case(4, n_p=10, n_im=10, dim=4)
+    torch.manual_seed(5)
+    got = module(theta_p, p_idx, theta_im, im_idx, GRID)
+    # Rebuild the same mask: the module draws one (pairs, heads) Bernoulli tensor.
+    from lcps_model.nn.fusion.neighbors import neighbor_table
+
+    table = neighbor_table(p_idx, im_idx, GRID)
+    pair_q, slot = (table >= 0).nonzero(as_tuple=True)
+    torch.manual_seed(5)
+    keep = module.dropout_keep(pair_q.shape[0], theta_p)
+    heads, d = module.heads, module.head_dim
+    expected = theta_p.clone()
+    for q in torch.unique(pair_q).tolist():
+        rows = (pair_q == q).nonzero().squeeze(1)
+        keys = table[q, slot[rows]]
+        qv = module.q_proj(theta_p[q]).view(heads, d)
+        k = module.k_proj(theta_im[keys]).view(-1, heads, d)
+        v = module.v_proj(theta_im[keys]).view(-1, heads, d)
+        att = [(torch.softmax(k[:, h] @ qv[h] / math.sqrt(d), 0) * keep[rows, h]) @ v[:, h] for h in range(heads)]
+        expected[q] = theta_p[q] + module.out_proj(torch.cat(att))
+    assert torch.allclose(got, expected, atol=1e-12)
+    assert set(keep.unique().tolist()) <= {0.0, 2.0}

@@ -35,10 +35,10 @@ def test_total_loss_weights_and_l2d(shards):
     batch = _batch(shards)
     assert batch.points.pair_point.numel() > 0
     terms, out = forward_loss(net, batch, cfg, LossConfig())
-    # L_2D by hand: CE of the pair logits (not of softmax outputs) against the pairs' point labels, ignore 0.
+    # L_2D by hand: CE of the pair logits (not of softmax outputs) against the pairs' point labels,
+    # noise (class 0) included: it is a trained class.
     labels = batch.sem_labels[out.pair_point]
-    keep = labels != 0
-    by_hand = F.cross_entropy(out.pair_logits[keep], labels[keep])
+    by_hand = F.cross_entropy(out.pair_logits, labels)
     torch.testing.assert_close(terms.pixel, by_hand)
     assert terms.fog is not None and float(terms.fog.detach()) > 0
     expected = (terms.sem_ce + terms.sem_lovasz) + 100 * terms.center + 10 * terms.offset + 10 * terms.fog + terms.pixel

@@ -3,22 +3,28 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 import torch
 import torch.nn.functional as F
 
+from lcps_model.nn.config import GridConfig
 from lcps_model.train.losses import LOSS_PRESETS, LossConfig, loss_preset, panoptic_loss
 from lcps_model.train.targets import bev_instance_targets
 
 B, R, P, M = 2, 8, 12, 4
+GRID = GridConfig(shape=(R, P, 1), rho_range=(0.0, float(R)))
+IGNORING = LossConfig(noise="ignored")
 
 
 def _targets():
-    pts = torch.tensor([[2.5, 3.5], [2.5, 4.5], [5.5, 10.5], [6.5, 1.5], [1.5, 1.5]])
+    cells = torch.tensor([[2.5, 3.5], [2.5, 4.5], [5.5, 10.5], [6.5, 1.5], [1.5, 1.5]], dtype=torch.float64)
+    phi = cells[:, 1] * (2 * math.pi / P) - math.pi
+    xy = torch.stack([cells[:, 0] * torch.cos(phi), cells[:, 0] * torch.sin(phi)], dim=1).float()
     return bev_instance_targets(
-        pts, pts.floor().long(), torch.tensor([0, 0, 1, 1, 1]), torch.tensor([1, 1, 4, 0, 0]),
-        torch.tensor([True, True, True, True, False]), B, (R, P), sigma=1.0)
+        xy, cells.floor().long(), torch.tensor([0, 0, 1, 1, 1]), torch.tensor([1, 1, 4, 0, 0]),
+        torch.tensor([True, True, True, True, False]), B, GRID, sigma=1.0)
 
 
 def _inputs(gen):
@@ -55,9 +61,9 @@ def test_hand_values_and_weighted_total_of_the_paper_loss():
     e = torch.tensor(1.0).exp()
     ce_fg, ce_bg = torch.log1p(1 / e), torch.log1p(e)
     n_fg, n_bg = int((occupied & fg).sum()), int((occupied & ~fg).sum())
-    assert n_fg == 4 and n_bg == 1  # 4 thing cells and one stuff cell hold points
+    assert n_fg == 3 and n_bg == 2  # 3 cells of instances; a thing point without instance and a stuff one
     assert torch.isclose(out.fog, (n_fg * ce_fg + n_bg * ce_bg) / (n_fg + n_bg))
-    ce = -torch.log_softmax(logits[0], 0)[1]
+    ce = (-torch.log_softmax(logits[0], 0)[1] - torch.log_softmax(logits[1], 0)[0]) / 2  # noise trained
     assert torch.isclose(out.sem_ce, ce)
     expected = (out.sem_ce + out.sem_lovasz) + 100 * out.center + 10 * out.offset + 10 * out.fog
     assert torch.isclose(out.total, expected)
@@ -112,11 +118,11 @@ def test_occupied_mask_ignores_empty_cells(field):
 def test_empty_masks_and_all_ignore_give_finite_zero():
     e = torch.zeros(0, dtype=torch.long)
     t = bev_instance_targets(torch.zeros(0, 2), torch.zeros(0, 2, dtype=torch.long), e, e,
-                             e.bool(), B, (R, P))
+                             e.bool(), B, GRID)
     logits = torch.randn(3, M, requires_grad=True)
     offset = torch.randn(B, 2, R, P, requires_grad=True)
     out = panoptic_loss(logits, torch.zeros(3, dtype=torch.long), torch.zeros(B, 1, R, P),
-                        offset, t, config=LOSS_PRESETS["occupied"])
+                        offset, t, config=dataclasses.replace(LOSS_PRESETS["occupied"], noise="ignored"))
     assert out.sem_ce == 0 and out.sem_lovasz == 0 and out.offset == 0 and out.center == 0
     out.total.backward()
     assert torch.isfinite(logits.grad).all() and torch.isfinite(offset.grad).all()
@@ -124,17 +130,20 @@ def test_empty_masks_and_all_ignore_give_finite_zero():
 
 def test_pixel_term_uses_logits():
     logits = torch.tensor([[1.0, 3.0, 0.0, 0.0], [5.0, 0.0, 0.0, 0.0]])
-    labels = torch.tensor([1, 0])  # second pixel is ignore
+    labels = torch.tensor([1, 0])  # second pixel is noise: trained by default
     t = _targets()
     out = panoptic_loss(torch.randn(2, M), torch.tensor([1, 2]), t.center, t.offset, t,
                         pixel_logits=logits, pixel_labels=labels)
+    assert torch.isclose(out.pixel, F.cross_entropy(logits, labels))
+    out = panoptic_loss(torch.randn(2, M), torch.tensor([1, 2]), t.center, t.offset, t,
+                        pixel_logits=logits, pixel_labels=labels, config=IGNORING)
     assert torch.isclose(out.pixel, F.cross_entropy(logits[:1], labels[:1]))
     with pytest.raises(ValueError, match="pixel_labels"):
         panoptic_loss(torch.randn(2, M), torch.tensor([1, 2]), t.center, t.offset, t,
                       pixel_logits=logits)
 
 
-def test_pixel_term_is_cross_entropy_on_logits_not_on_softmax_and_ignores_label_0():
+def test_pixel_term_is_cross_entropy_on_logits_not_on_softmax_and_skips_label_0_when_noise_is_ignored():
     # L_2D of SARA (paper eq. 1): the official code applied CE to softmax outputs (defect 4).
     gen = torch.Generator().manual_seed(5)
     logits = torch.randn(20, 6, generator=gen) * 3
@@ -142,9 +151,11 @@ def test_pixel_term_is_cross_entropy_on_logits_not_on_softmax_and_ignores_label_
     labels[:3] = 0
     t = _targets()
 
-    def pixel(lg, lb):
+    def pixel(lg, lb, config=IGNORING):
         return panoptic_loss(torch.randn(2, M), torch.tensor([1, 2]), t.center, t.offset, t,
-                             pixel_logits=lg, pixel_labels=lb).pixel
+                             pixel_logits=lg, pixel_labels=lb, config=config).pixel
+
+    assert torch.allclose(pixel(logits, labels, LossConfig()), F.cross_entropy(logits, labels))
 
     loss = pixel(logits, labels)
     assert torch.allclose(loss, F.cross_entropy(logits, labels, ignore_index=0))
@@ -190,6 +201,10 @@ def test_config_validation_and_presets():
     assert (cfg.center_weight, cfg.offset_weight, cfg.sem_weight, cfg.fog_weight, cfg.pixel_weight) == (
         100.0, 10.0, 1.0, 10.0, 1.0)
     assert (cfg.center_mask, cfg.offset_mask, cfg.fog_mask) == ("all", "all", "occupied")
+    assert cfg.noise == "trained" and cfg.semantic_ignore is None and IGNORING.semantic_ignore == 0
+    assert all(p.noise == "trained" for p in LOSS_PRESETS.values())
+    with pytest.raises(ValueError, match="noise"):
+        LossConfig(noise="void")
     assert loss_preset("paper") == cfg and set(LOSS_PRESETS) == {"paper", "masked", "occupied"}
     with pytest.raises(ValueError, match="valid: paper, masked, occupied"):
         loss_preset("official")
@@ -204,3 +219,21 @@ def test_shape_errors():
         panoptic_loss(torch.randn(2, M), torch.tensor([1, 2]), t.center, t.offset[:, :1], t)
     with pytest.raises(ValueError, match="sem_logits"):
         panoptic_loss(torch.randn(2, M), torch.tensor([1]), t.center, t.offset, t)
+
+
+def test_noise_is_a_trained_class_in_the_semantic_terms():
+    gen = torch.Generator().manual_seed(7)
+    logits = torch.randn(5, M, generator=gen)
+    labels = torch.tensor([0, 0, 1, 2, 3])
+    t = _targets()
+    trained = panoptic_loss(logits, labels, t.center, t.offset, t)
+    ignored = panoptic_loss(logits, labels, t.center, t.offset, t, config=IGNORING)
+    assert torch.isclose(trained.sem_ce, F.cross_entropy(logits, labels))
+    assert torch.isclose(ignored.sem_ce, F.cross_entropy(logits[2:], labels[2:]))
+    # The noise rows get gradient only when noise is trained.
+    x = logits.clone().requires_grad_(True)
+    panoptic_loss(x, labels, t.center, t.offset, t).total.backward()
+    assert x.grad[:2].abs().sum() > 0
+    x.grad = None
+    panoptic_loss(x, labels, t.center, t.offset, t, config=IGNORING).total.backward()
+    assert x.grad[:2].abs().sum() == 0
