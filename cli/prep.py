@@ -96,6 +96,9 @@ def semantickitti(
     jpeg_quality: Optional[int] = typer.Option(None, help=f"quality of the re-encoded images "
                                                f"(default {PREP_DEFAULTS['jpeg_quality']})."),
     threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
+    instance_db: bool = typer.Option(True, "--instance-db/--no-instance-db",
+                                     help="after the shards, write the instance database that training's copy-paste "
+                                          "draws from (instances/instances.parquet; one pass over the labels)."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Prep SemanticKITTI sequences into shards: pairs for image_2 / image_3 of every scan, images re-encoded."""
@@ -111,7 +114,8 @@ def semantickitti(
                  "jpeg_quality": jpeg_quality}
         config = PrepConfig.preset(
             "semantickitti", root=str(root), split=split, scenes=_sequence_list(sequences), on_error=on_error,
-            allow_partial_split=allow_partial_split, **{k: v for k, v in given.items() if v is not None},
+            allow_partial_split=allow_partial_split, instance_db=instance_db,
+            **{k: v for k, v in given.items() if v is not None},
         )
         result = run_prep(config, out, workers=workers, command=["lcps-prep", *sys.argv[1:]], progress=progress,
                           threads=threads)

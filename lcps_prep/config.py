@@ -50,6 +50,9 @@ class PrepConfig:
             because the image codec dominates prep time; False gives the full-size decode.
         allow_partial_split: accept a split some of whose scenes are not in the dataset (by default
             refused); the manifest then records the split as partial (``extra.split_partial``).
+        instance_db: SemanticKITTI only: after the shards, write the folder's instance database
+            (``schemas.instance_db``: every thing instance, for training's copy-paste); False records
+            it as not written. nuScenes folders have none (the authors found no copy-paste gain there).
     """
 
     dataset: str = "nuscenes"
@@ -65,6 +68,7 @@ class PrepConfig:
     jpeg_quality: int = PREP_DEFAULTS["jpeg_quality"]
     fast_decode: bool = True
     allow_partial_split: bool = False
+    instance_db: bool = True
 
     def __post_init__(self) -> None:
         if self.dataset not in DATASETS:
@@ -111,12 +115,15 @@ class PrepConfig:
     def identity(self) -> dict[str, Any]:
         """The fields an existing output must match to be resumed.
 
-        ``on_error`` is excluded so a run that failed can be resumed with ``--on-error skip``, and
-        ``allow_partial_split`` because it changes no output byte beyond the manifest's note.
+        ``on_error`` is excluded so a run that failed can be resumed with ``--on-error skip``,
+        ``allow_partial_split`` because it changes no output byte beyond the manifest's note, and
+        ``instance_db`` because the database is rebuilt from the shards by every run (no shard byte
+        depends on it).
         """
         d = self.to_dict()
         d.pop("on_error")
         d.pop("allow_partial_split")
+        d.pop("instance_db")
         return d
 
     @classmethod

@@ -8,9 +8,10 @@ from typing import Any
 
 import numpy as np
 
+from schemas.instance_db import MANIFEST_KEY
 from schemas.manifest import read_manifest
 from schemas.reader import ShardReader
-from schemas.verify import open_parquet, read_parquet, read_row_group, verify_sha256
+from schemas.verify import open_parquet, read_parquet, read_row_group, verify_file, verify_sha256
 
 PAIRS_BINS = ("0", "1", "2", "3+")
 
@@ -30,11 +31,17 @@ def inspect_shards(folder: str | os.PathLike, verify: bool = False, progress: bo
         pairs_per_point (histogram over PAIRS_BINS), label_histogram (training class name ->
         points: nuScenes challenge classes, SemanticKITTI train ids; None without labels),
         unknown_labels (points whose raw label the manifest's label map does not list: counted in
-        the ignore class, schemas.vocabulary's rule; None without labels), skipped (manifest list).
+        the ignore class, schemas.vocabulary's rule; None without labels), instance_db (the
+        manifest's record of the instance database, schemas.instance_db; None when the folder has
+        none, e.g. nuScenes), skipped (manifest list).
     """
     folder = Path(folder)
+    manifest = read_manifest(folder)
+    db = manifest.extra.get(MANIFEST_KEY)
     # Hash first: opening reads the frames parts, and a damaged one should be reported as such.
-    problems = verify_sha256(folder, read_manifest(folder).shards, progress) if verify else None
+    problems = verify_sha256(folder, manifest.shards, progress) if verify else None
+    if verify and db and db.get("written"):
+        problems += verify_file(folder / db["file"], db)
     if problems:
         # Statistics of corrupt files would be meaningless; report the files instead.
         return {"folder": str(folder), "verify": problems}
@@ -88,6 +95,7 @@ def inspect_shards(folder: str | os.PathLike, verify: bool = False, progress: bo
         "pairs_per_point": dict(zip(PAIRS_BINS, pairs_hist.tolist())),
         "label_histogram": dict(zip(names, label_hist.tolist())) if labelled else None,
         "unknown_labels": unknown if labelled else None,
+        "instance_db": db,
         "skipped": list(m.skipped),
         "verify": problems,
     }
@@ -116,6 +124,15 @@ def format_inspection(report: dict[str, Any]) -> str:
         lines.append("label histogram (training classes):")
         lines += [f"  {name:<22} {k:>10} ({100.0 * k / pts:5.1f} %)" for name, k in report["label_histogram"].items()]
         lines.append(f"unknown raw labels (not in the label map, counted as ignore): {report['unknown_labels']}")
+    db = report.get("instance_db")
+    if db is None:
+        lines.append("instance database: none")
+    elif not db.get("written"):
+        lines.append(f"instance database: not written ({db.get('reason', 'no reason recorded')})")
+    else:
+        per_class = ", ".join(f"{name} {k}" for name, k in db["per_class"].items())
+        lines.append(f"instance database: {db['file']} (version {db['version']}): {db['instances']} instances, "
+                     f"{db['points']} points; {per_class}")
     if report.get("verify") is not None:
         lines.append("verify: every file matches the manifest's sha256")
     lines.append(f"skipped frames: {len(report['skipped'])}")

@@ -25,12 +25,14 @@ import cv2
 from lcps_prep.config import PrepConfig
 from lcps_prep.errors import PrepError
 from lcps_prep.frame_rows import FrameTables, StartedFrame, finish_frame, start_frame
+from lcps_prep.instance_db import write_instance_db
 from lcps_prep.prep_manifest import build_manifest
 from lcps_prep.records import FrameRef, LidarFrame
 from lcps_prep.shard_writer import (
     PROGRESS_DIR, ShardStream, load_completed, progress_path, remove_temporaries, shard_name, write_text_atomic,
 )
 from lcps_prep.write_queue import WriteQueue
+from schemas.instance_db import INSTANCE_DB_FILE, MANIFEST_KEY
 from schemas.manifest import MANIFEST_NAME, Manifest, write_manifest
 from schemas.tables import TABLES
 
@@ -298,6 +300,14 @@ def run_prep(
         return _run_locked(config, out, reader, scenes, partial, plans, workers, command, progress, t0, threads)
 
 
+def _instance_db(config: PrepConfig, out: Path, manifest: Manifest) -> dict:
+    """Write (or, with ``instance_db`` off, remove) the folder's instance database; its manifest record."""
+    if not config.instance_db:
+        (out / INSTANCE_DB_FILE).unlink(missing_ok=True)
+        return {"written": False, "reason": "prepped with --no-instance-db"}
+    return write_instance_db(out, [s["name"] for s in manifest.shards], manifest.vocabulary)
+
+
 def _select_scenes(reader: FrameReader, config: PrepConfig) -> tuple[list[str], dict | None]:
     """The scenes of ``config`` and, for a partial split, what the manifest records about it."""
     wanted = list(config.scenes) if config.scenes is not None else None
@@ -386,6 +396,8 @@ def _run_locked(config: PrepConfig, out: Path, reader: FrameReader, scenes: list
     manifest = build_manifest(config, reader, scenes, [records[p.name] for p in plans], list(command))
     if partial is not None:
         manifest = dataclasses.replace(manifest, extra={**manifest.extra, "split_partial": partial})
+    if config.dataset == "semantickitti":
+        manifest = dataclasses.replace(manifest, extra={**manifest.extra, MANIFEST_KEY: _instance_db(config, out, manifest)})
     write_manifest(manifest, out)
     return PrepResult(out=out, manifest=manifest, seconds=time.perf_counter() - t0, shards_written=len(todo), shards_reused=reused)
 

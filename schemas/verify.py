@@ -7,8 +7,9 @@ Three levels, cheapest first:
 - every read verifies the CRC32 page checksums ``lcps-prep`` writes into each data page (pyarrow
   ``page_checksum_verification``), so one flipped byte in a page is an error naming the file, not
   different data;
-- ``lcps-prep inspect --verify`` hashes every part and compares the manifest's sha256 (catches
-  what page checksums cannot see: footers, statistics, page headers).
+- ``lcps-prep inspect --verify`` hashes every part, and the instance database where the manifest
+  records one, and compares the manifest's sha256 (catches what page checksums cannot see: footers,
+  statistics, page headers).
 
 Files written before page checksums existed carry none and are read unverified at page level.
 """
@@ -114,17 +115,28 @@ def verify_sha256(folder: str | os.PathLike, shards: list[dict[str, Any]], progr
         items = tqdm(items, desc="verify", unit="file")
     problems = []
     for name, table, digest in items:
-        path = folder / table / f"{name}.parquet"
-        if not path.is_file():
-            problems.append(f"{path}: missing")
-        elif not isinstance(digest, dict) or "sha256" not in digest:
-            problems.append(f"{path}: the manifest records no sha256")
-        elif path.stat().st_size != int(digest.get("bytes", -1)):
-            problems.append(f"{path}: {path.stat().st_size} bytes, the manifest records {digest.get('bytes')}")
-        elif sha256_of(path) != digest["sha256"]:
-            problems.append(f"{path}: sha256 differs from the manifest's")
+        problems += verify_file(folder / table / f"{name}.parquet", digest)
     return problems
 
 
+def verify_file(path: str | os.PathLike, digest: Any) -> list[str]:
+    """Compare one file with its manifest record (``{"bytes", "sha256"}``): shard parts and the
+    instance database (``schemas.instance_db``) alike.
+
+    Returns:
+        One line naming the file and the problem, or an empty list when it matches.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return [f"{path}: missing"]
+    if not isinstance(digest, dict) or "sha256" not in digest:
+        return [f"{path}: the manifest records no sha256"]
+    if path.stat().st_size != int(digest.get("bytes", -1)):
+        return [f"{path}: {path.stat().st_size} bytes, the manifest records {digest.get('bytes')}"]
+    if sha256_of(path) != digest["sha256"]:
+        return [f"{path}: sha256 differs from the manifest's"]
+    return []
+
+
 __all__ = ["CorruptShardError", "check_part_sizes", "open_parquet", "read_parquet", "read_row_group", "sha256_of",
-           "verify_sha256"]
+           "verify_file", "verify_sha256"]
