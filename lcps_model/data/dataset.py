@@ -16,9 +16,11 @@ import pyarrow as pa
 import torch
 from torch.utils.data import Dataset
 
-from lcps_model.data.augment import AugmentConfig, augment_frame
+from lcps_model.data.augment import AugmentConfig, apply_augment, draw_augment
+from lcps_model.data.copy_paste import PasteClasses, copy_paste
 from lcps_model.data.labels import LabelMapper
 from lcps_model.data.sample import FrameSample
+from schemas.instance_db import MANIFEST_KEY, InstanceDatabase
 from schemas.manifest import Manifest
 from schemas.reader import ShardReader
 
@@ -43,10 +45,17 @@ class ShardDataset(Dataset):
         load_images: decode the camera JPEGs of each frame (off for the LiDAR-only model).
         load_alignment: read the point-camera pairs (cheap; off gives zero pairs).
         augment: training augmentation, or None (evaluation). It needs a per-sample seed: index the
-            dataset with ``(frame_index, seed)`` (what ``FrameSampler`` yields).
+            dataset with ``(frame_index, seed)`` (what ``FrameSampler`` yields). With
+            ``augment.copy_paste.enabled`` the folder's instance database is opened here.
 
     Indexing with an int returns the frame unaugmented; ``(index, seed)`` augments it with a
-    ``torch.Generator`` seeded by ``seed`` (so the result does not depend on worker count or order).
+    ``torch.Generator`` seeded by ``seed`` (so the result does not depend on worker count or order):
+    the draws first (``draw_augment``), then copy-paste (on its own generator, seeded by one of those
+    draws), then flip / rotation / translation and colour jitter (the official order).
+
+    Raises:
+        schemas.instance_db.InstanceDbError: copy-paste is on and the folder has no instance database
+            (the message names the folder and the command that writes it).
     """
 
     def __init__(
@@ -70,6 +79,13 @@ class ShardDataset(Dataset):
         self.row_groups: list[int] = frames.column("row_group").to_pylist()
         self.num_points: list[int] = frames.column("num_points").to_pylist()
         self.scene_names: list[str] = frames.column("scene_name").to_pylist()
+        self.instances: InstanceDatabase | None = None
+        self._paste: PasteClasses | None = None
+        if augment is not None and augment.copy_paste.enabled:
+            self.instances = InstanceDatabase(self.folder, self.manifest.extra.get(MANIFEST_KEY))
+            vocab = self.labels.vocabulary
+            db_classes = vocab.map_raw(self.instances.raw_label & 0xFFFF).classes
+            self._paste = PasteClasses.build(augment.copy_paste, vocab.names, vocab.things, db_classes, str(self.folder))
 
     def __len__(self) -> int:
         return len(self.tokens)
@@ -96,7 +112,12 @@ class ShardDataset(Dataset):
             raise IndexError(f"{self.folder}: frame index {index} out of range 0..{len(self) - 1}.")
         sample = self.read_frame(int(index))
         if self.augment is not None and seed is not None:
-            sample = augment_frame(sample, self.augment, torch.Generator().manual_seed(seed))
+            generator = torch.Generator().manual_seed(seed)
+            draw = draw_augment(self.augment, int(sample.camera_valid.shape[0]), generator)
+            if self._paste is not None:
+                sample = copy_paste(sample, self.instances, self._paste, self.augment.copy_paste,
+                                    torch.Generator().manual_seed(draw.paste_seed), self._pasted_labels)
+            sample = apply_augment(sample, self.augment, draw)
         return sample
 
     def read_frame(self, index: int) -> FrameSample:
@@ -145,16 +166,28 @@ class ShardDataset(Dataset):
             token=token,
             xyz=torch.from_numpy(xyz),
             intensity=torch.from_numpy(intensity),
-            sem=None if labels is None else torch.from_numpy(labels[0]),
-            inst=None if labels is None else torch.from_numpy(labels[1]),
+            **self._label_fields(labels),
             pair_point=torch.from_numpy(pair_point),
             pair_camera=torch.from_numpy(pair_camera),
             pair_uv=torch.from_numpy(pair_uv.reshape(-1, 2)),
             camera_size=torch.from_numpy(camera_size),
             camera_valid=torch.from_numpy(camera_valid),
             images=None if images is None else torch.from_numpy(images),
-            eval_inst=None if labels is None or len(labels) < 3 else torch.from_numpy(labels[2]),
         )
+
+    @staticmethod
+    def _label_fields(labels: tuple[np.ndarray, ...] | None) -> dict[str, torch.Tensor | None]:
+        """The per-point label fields of FrameSample from ``_labels``' arrays (also those of pasted points)."""
+        return {
+            "sem": None if labels is None else torch.from_numpy(labels[0]),
+            "inst": None if labels is None else torch.from_numpy(labels[1]),
+            "eval_inst": None if labels is None or len(labels) < 3 else torch.from_numpy(labels[2]),
+        }
+
+    def _pasted_labels(self, raw_label: np.ndarray) -> dict[str, torch.Tensor | None]:
+        """Label fields of pasted points from their (M,) int64 whole SemanticKITTI labels, mapped as a frame's are."""
+        mapped = self.labels.map_semantickitti(raw_label, f"{self.folder} pasted instances")
+        return self._label_fields((mapped[0], mapped[1], raw_label.astype(np.int64)))
 
     def _labels(self, pts: pa.Table, where: str) -> tuple[np.ndarray, ...] | None:
         """(sem, inst) or, for SemanticKITTI, (sem, inst, official instance key); None unlabelled."""

@@ -20,10 +20,13 @@ from typing import Any
 from lcps_model.nn.config import ModelConfig, model_preset, preset_family, preset_names
 from lcps_model.config_io import apply_overrides, build_dataclass
 from lcps_model.data.augment import AugmentConfig
+from lcps_model.data.color_jitter import ColorJitterConfig
+from lcps_model.data.copy_paste import CopyPasteConfig
 from lcps_model.infer.postprocess import PostprocessConfig
 from lcps_model.train.losses import LossConfig
 
-__all__ = ["TrainConfig", "apply_overrides", "check_dataset", "run_preset", "run_preset_names", "with_dataset"]
+__all__ = ["TrainConfig", "apply_overrides", "check_dataset", "preset_augment", "run_preset", "run_preset_names",
+           "with_dataset"]
 
 
 @dataclass(frozen=True)
@@ -143,7 +146,23 @@ def run_preset(name: str) -> TrainConfig:
     Raises:
         ValueError: unknown name, listing the valid ones.
     """
-    return TrainConfig(model=model_preset(name), **_SCHEDULES[preset_family(name)])
+    return TrainConfig(model=model_preset(name), augment=preset_augment(name), **_SCHEDULES[preset_family(name)])
+
+
+def preset_augment(name: str) -> AugmentConfig:
+    """The training augmentation of run preset ``name`` (docs/design.md, Training).
+
+    Every preset: the official flip distribution (one of none / x / y). SemanticKITTI presets add the
+    official ColorJitter(0.4, 0.4, 0.4) with p 0.5 per image and instance copy-paste (contmix); the
+    ``-official`` one also keeps the official copy-paste's "no turn" shift defect. nuScenes and tiny:
+    neither (the authors found no copy-paste gain on nuScenes, and jittered only KITTI images).
+    """
+    family = preset_family(name)
+    if family != "semantickitti":
+        return AugmentConfig(flips="official")
+    official = model_preset(name).compat == "official"
+    return AugmentConfig(flips="official", color_jitter=ColorJitterConfig(prob=0.5),
+                         copy_paste=CopyPasteConfig(enabled=True, none_turn_shift=official))
 
 
 def with_dataset(cfg: TrainConfig, classes: dict[str, Any]) -> TrainConfig:
