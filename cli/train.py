@@ -6,7 +6,7 @@ Examples::
     lcps-train shards/train --preset nuscenes-baseline         # LiDAR-only baseline
     lcps-train shards/train --fusion sc --no-sara --no-fog     # ACPA + SC ablation row
     lcps-train shards/train --image-weights resnet18-f37072fd.pth   # ImageNet-initialised image branch
-    lcps-train shards/train --val shards/val --out runs/a --preset tiny --max-steps 200 --set augment.flip_x_prob=0
+    lcps-train shards/train --val shards/val --out runs/a --preset tiny --max-steps 200 --set augment.rotate_max=0
     lcps-train shards/train --out runs/a --resume               # continue exactly where last.pt left off
     lcps-train shards/train --out runs/b --config runs/a/config.json   # the same run again, bit-identical
     lcps-train shards/train --preset tiny-full --set model.grid.shape=[120,90,16] --set model.pvp_heads=4
@@ -73,7 +73,7 @@ def train(
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     resume: bool = typer.Option(False, "--resume", help="continue the run in --out from its last.pt."),
     overwrite: bool = typer.Option(False, "--overwrite", help="a fresh run may replace an earlier run's files in --out."),
-    set_: Optional[list[str]] = typer.Option(None, "--set", help="config override key=value (repeatable), e.g. augment.flip_x_prob=0."),
+    set_: Optional[list[str]] = typer.Option(None, "--set", help="config override key=value (repeatable), e.g. augment.rotate_max=0."),
     stop_after: Optional[int] = typer.Option(None, "--stop-after", min=1, help="stop (resumably) after this many total steps."),
     progress: bool = typer.Option(True, help="tqdm progress bars (rank 0)."),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="also write TensorBoard event files of every "

@@ -7,6 +7,7 @@ Layout of a shard folder ``OUT``::
     OUT/points/part-00000.parquet      # one row group per frame, frames in the order of frames/
     OUT/alignment/part-00000.parquet   # one row group per frame
     OUT/cameras/part-00000.parquet     # one row group per frame
+    OUT/instances/instances.parquet    # SemanticKITTI: thing instances for copy-paste (schemas.instance_db)
 
 Every table is readable with ``pyarrow.dataset.dataset(OUT / "<table>", format="parquet")``. A single
 frame is read without scanning whole shards: the ``frames`` table gives its ``shard`` (file stem)

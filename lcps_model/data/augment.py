@@ -63,6 +63,11 @@ class AugmentConfig:
     def __post_init__(self) -> None:
         if self.flips not in FLIP_MODES:
             raise ValueError(f"AugmentConfig.flips={self.flips!r}; expected one of {FLIP_MODES}.")
+        if self.flips == "official" and (self.flip_x_prob, self.flip_y_prob) != (0.5, 0.5):
+            # A probability the official draw would ignore is refused rather than silently unused.
+            raise ValueError(f"AugmentConfig.flip_x_prob={self.flip_x_prob} / flip_y_prob={self.flip_y_prob} apply only "
+                             f"with flips='independent'; flips='official' draws one of none / x / y uniformly. Set "
+                             f"augment.flips=independent to use them.")
         for name in ("flip_x_prob", "flip_y_prob"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:

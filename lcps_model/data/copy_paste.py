@@ -133,13 +133,13 @@ class PasteClasses:
         things: (T,) thing train ids that may be pasted, in ascending order.
         ground: per thing, the ground train ids it may stand on.
         pools: per thing, the database rows of that class.
-        is_thing: (C,) bool over train ids.
+        thing_ids: every thing train id of the shards (the overlap test's "thing points").
     """
 
     things: tuple[int, ...]
     ground: tuple[tuple[int, ...], ...]
     pools: tuple[np.ndarray, ...]
-    is_thing: np.ndarray
+    thing_ids: tuple[int, ...]
 
     @classmethod
     def build(cls, cfg: CopyPasteConfig, names: Sequence[str], things: Sequence[int], db_classes: np.ndarray,
@@ -165,10 +165,8 @@ class PasteClasses:
         not_things = [names[t] for t, _ in pairs if t not in set(things)]
         if not_things:
             raise ValueError(f"{where}: augment.copy_paste.class_ground pastes {not_things}, which are not thing classes.")
-        is_thing = np.zeros(len(names), dtype=bool)
-        is_thing[list(things)] = True
         return cls(things=tuple(t for t, _ in pairs), ground=tuple(g for _, g in pairs),
-                   pools=tuple(np.flatnonzero(db_classes == t) for t, _ in pairs), is_thing=is_thing)
+                   pools=tuple(np.flatnonzero(db_classes == t) for t, _ in pairs), thing_ids=tuple(int(t) for t in things))
 
 
 @dataclass(frozen=True)
@@ -275,7 +273,7 @@ def paste_instances(xyz: np.ndarray, sem: np.ndarray, raw_label: np.ndarray, sou
     count = int(_integers(generator, hi - lo + 1, 1)[0]) + lo
     drawn, per_class = np.unique(_integers(generator, len(classes.things), count), return_counts=True)
     patches = {g: ground_patches(xyz, sem, g, cfg) for g in sorted({g for gs in classes.ground for g in gs})}
-    world, thing = xyz, classes.is_thing[sem]
+    world, thing = xyz, np.isin(sem, classes.thing_ids)
     next_id = int((raw_label >> 16).max(initial=0)) + 1
     out_xyz, out_int, out_raw, rows = [], [], [], []
     pasted_points = 0

@@ -16,7 +16,7 @@ def test_train_then_resume(tmp_path):
     shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=80)
     run = tmp_path / "run"
     args = [str(shards), "--out", str(run), "--preset", "tiny", "--max-steps", "2", "--batch-size", "1",
-            "--set", "augment.flip_x_prob=0", "--no-progress"]
+            "--set", "augment.flips=independent", "--set", "augment.flip_x_prob=0", "--no-progress"]
     first = runner.invoke(app, [*args, "--stop-after", "1"])
     assert first.exit_code == 0, first.output
     config = json.loads((run / "config.json").read_text())

@@ -156,3 +156,8 @@ def test_every_preset_uses_the_official_flips():
 def test_unknown_flip_mode_rejected():
     with pytest.raises(ValueError, match="flips"):
         AugmentConfig(flips="both")
+
+
+def test_flip_probabilities_are_refused_with_the_official_draw():
+    with pytest.raises(ValueError, match="flips=independent"):
+        AugmentConfig(flips="official", flip_x_prob=0.0)

@@ -27,7 +27,7 @@ def test_presets_and_json_round_trip():
 
 
 def test_overrides_nested_typed_and_errors():
-    cfg = apply_overrides(run_preset("tiny"), ["lr=1", "augment.flip_x_prob=0", "max_steps=7",
+    cfg = apply_overrides(run_preset("tiny"), ["lr=1", "augment.flips=independent", "augment.flip_x_prob=0", "max_steps=7",
                                                   "loss.center_mask=occupied", "grad_clip=null"])
     assert cfg.lr == 1.0 and isinstance(cfg.lr, float) and cfg.augment.flip_x_prob == 0.0
     assert cfg.max_steps == 7 and cfg.loss.center_mask == "occupied" and cfg.grad_clip is None
