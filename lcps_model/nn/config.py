@@ -16,7 +16,9 @@ CPU smoke preset (what the test suite and the demo train without images). The AC
 from __future__ import annotations
 
 import math
+import typing
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 FUSION_MODES: tuple[str, ...] = ("none", "sc", "pvp")
 """``ModelConfig.fusion`` values: no image branch, simple concatenation, point-to-voxel propagation."""
@@ -27,6 +29,13 @@ official network computes (per frame), for its released checkpoints."""
 
 OFFICIAL_PHI_BOUND = 3.1415926
 """The official configs' phi range is [-3.1415926, 3.1415926], not [-pi, pi]."""
+
+GridArithmetic = Literal["float64", "official"]
+"""How points become cells and features (docs/design.md, Network, Voxels): "float64" (polar
+coordinates in float64, cell ``floor((p - min) / size)``) or "official" (the official loader's float32
+polar coordinates, clipped to the bounds, lower bound shifted by 1e-8 before flooring)."""
+
+GRID_ARITHMETICS: tuple[str, ...] = typing.get_args(GridArithmetic)
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -43,15 +52,19 @@ class GridConfig:
         rho_range: (min, max) radial distance from the LiDAR z axis, metres.
         phi_range: (min, max) azimuth ``atan2(y, x)``, radians; the full circle is ``(-pi, pi)``.
         z_range: (min, max) height in the LiDAR frame, metres.
+        arithmetic: "float64" (default) or "official" (:data:`GridArithmetic`); the function that
+            applies it is ``lcps_model.nn.polar_grid.point_cells``.
 
     Cell ``i`` along an axis spans ``[min + i * size, min + (i + 1) * size)`` with
-    ``size = (max - min) / cells``; points outside the range are clipped into the border cells.
+    ``size = (max - min) / cells`` in both arithmetics (the official arithmetic moves every edge up by
+    1e-8); points outside the range are clipped into the border cells.
     """
 
     shape: tuple[int, int, int] = (480, 360, 32)
     rho_range: tuple[float, float] = (0.0, 100.0)
     phi_range: tuple[float, float] = (-math.pi, math.pi)
     z_range: tuple[float, float] = (-5.0, 3.0)
+    arithmetic: GridArithmetic = "float64"
 
     def __post_init__(self) -> None:
         # Lists (from JSON / YAML) become tuples so the frozen config stays hashable.
@@ -65,6 +78,8 @@ class GridConfig:
                    f"GridConfig.{name} must be finite (min, max) with min < max; got {(lo, hi)!r}")
         _check(self.rho_range[0] >= 0.0,
                f"GridConfig.rho_range must start at >= 0 m (a radius); got {self.rho_range!r}")
+        _check(self.arithmetic in GRID_ARITHMETICS,
+               f"GridConfig.arithmetic must be one of {GRID_ARITHMETICS}; got {self.arithmetic!r}")
 
     @property
     def min_bound(self) -> tuple[float, float, float]:
@@ -289,7 +304,7 @@ _OFFICIAL = {"nuscenes-official": "nuscenes", "semantickitti-official": "semanti
 
 def _official(family: str) -> ModelConfig:
     cfg = _row(family, "full")
-    grid = replace(cfg.grid, phi_range=(-OFFICIAL_PHI_BOUND, OFFICIAL_PHI_BOUND))
+    grid = replace(cfg.grid, phi_range=(-OFFICIAL_PHI_BOUND, OFFICIAL_PHI_BOUND), arithmetic="official")
     return replace(cfg, grid=grid, compat="official")
 
 
@@ -323,7 +338,8 @@ def model_preset(name: str) -> ModelConfig:
             ``-full`` (:data:`ABLATION_ROWS`). ``nuscenes`` / ``semantickitti`` alone are the full
             model; ``tiny`` alone is ``tiny-baseline`` (LiDAR only). ``nuscenes-official`` /
             ``semantickitti-official``: the full model computing what the official network computes
-            (``compat="official"``, the official phi range), for converted released checkpoints.
+            (``compat="official"``, the official phi range and voxel arithmetic), for converted
+            released checkpoints.
 
     Returns:
         A new frozen ``ModelConfig``.

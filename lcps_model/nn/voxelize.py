@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 from lcps_model.nn.config import GridConfig
-from lcps_model.nn.polar_grid import cell_centres, cell_index, to_polar
+from lcps_model.nn.polar_grid import point_cells
 
 POINT_FEATURE_DIM = 9
 """Per-point input features: [polar - voxel centre (3), rho, phi, z (3), x, y (2), intensity (1)]."""
@@ -42,10 +42,13 @@ class CylinderVoxels:
 def cylindrical_voxelize(xyz: Tensor, intensity: Tensor, batch_index: Tensor, grid: GridConfig) -> CylinderVoxels:
     """Assign points to cylindrical cells and build their input features.
 
-    Cell size is ``(max - min) / cells`` on every axis (the official code divides by ``cells - 1``,
-    which leaves its last cell almost empty); out-of-range points are clipped into the border cells
-    as in the official code, phi included (phi = pi lands in the last cell). Polar coordinates are
-    computed in float64 so that points on cell boundaries get the cell a hand computation gives.
+    Cell size is ``(max - min) / cells`` on every axis, as in the official code; out-of-range
+    points are clipped into the border cells as in the official code, phi included (phi = pi lands
+    in the last cell). ``grid.arithmetic`` picks how (``lcps_model.nn.polar_grid.point_cells``,
+    docs/design.md, Network, Voxels): "float64" computes the polar coordinates in float64 so that
+    points on cell boundaries get the cell a hand computation gives; "official" follows the
+    official loader (float32 rho and phi, lower bounds shifted by 1e-8 before flooring). Features
+    are computed in float64 from those polar coordinates and cast to float32 in both.
 
     Args:
         xyz: (N, 3) float32 points in the LiDAR frame, metres; finite.
@@ -72,13 +75,10 @@ def cylindrical_voxelize(xyz: Tensor, intensity: Tensor, batch_index: Tensor, gr
     if n and int(batch_index.min()) < 0:
         raise ValueError(f"batch_index must be >= 0; got min {int(batch_index.min())}")
 
-    p64 = xyz.double()
-    polar = to_polar(xyz)  # (N, 3)
-    grid_index = cell_index(polar, grid)  # (N, 3)
-    centre = cell_centres(grid_index, grid)
-
+    cells = point_cells(xyz, grid)
+    grid_index = cells.index  # (N, 3)
     point_features = torch.cat(
-        (polar - centre, polar, p64[:, :2], intensity.double()[:, None]), dim=1
+        (cells.polar - cells.centre, cells.polar, xyz.double()[:, :2], intensity.double()[:, None]), dim=1
     ).float()  # (N, 9)
 
     r_n, p_n, z_n = grid.shape
