@@ -11,9 +11,9 @@ Run with the devkit importable (a separate venv: ``python3 -m venv /tmp/devkit &
     /tmp/devkit/bin/python benchmarks/devkit_parity.py --write-fixture
 
 to evaluate every case with the devkit, store its numbers in
-``tests/lcps_model/fixtures/devkit_panoptic_reference.json`` and print our deviation from them.
+``tests/lcps_model/metrics/fixtures/devkit_panoptic_reference.json`` and print our deviation from them.
 Without the devkit it compares against that stored file. Either way it prints the deviation and
-our evaluator's throughput. The test ``tests/lcps_model/test_panoptic_eval_devkit.py`` imports this
+our evaluator's throughput. The test ``tests/lcps_model/metrics/test_panoptic_eval_devkit.py`` imports this
 file for the recipe.
 """
 
@@ -31,7 +31,7 @@ import numpy as np
 
 RECIPE_VERSION = 1
 REPO_ROOT = Path(__file__).resolve().parents[1]
-FIXTURE = REPO_ROOT / "tests" / "lcps_model" / "fixtures" / "devkit_panoptic_reference.json"
+FIXTURE = REPO_ROOT / "tests" / "lcps_model" / "metrics" / "fixtures" / "devkit_panoptic_reference.json"
 
 
 @dataclass(frozen=True)
