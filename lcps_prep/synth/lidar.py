@@ -1,4 +1,7 @@
-"""A spinning LiDAR (default the 32-beam LIDAR_TOP): ray directions, the instantaneous sweep, points and labels."""
+"""A spinning LiDAR (default the 32-beam LIDAR_TOP): ray directions, the instantaneous sweep, points and labels.
+
+Sweeps fire at jittered azimuths (:mod:`lcps_prep.synth.firing`), not on an exact angular lattice.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ from typing import Callable
 import numpy as np
 
 from lcps_prep.synth import classes as C
+from lcps_prep.synth.firing import firing_azimuths
 from lcps_prep.synth.raycast import GROUND, bounding_radius, cast
 from lcps_prep.synth.rig import LIDAR_ELEVATIONS_DEG
 from lcps_prep.synth.world import World
@@ -30,39 +34,59 @@ class Sweep:
     points_global: np.ndarray
 
 
-def beam_directions(azimuth_steps: int,
-                    elevations_deg: np.ndarray = LIDAR_ELEVATIONS_DEG) -> tuple[np.ndarray, np.ndarray]:
-    """Unit ray directions in the LiDAR frame, azimuth-major (each azimuth holds all rings).
+def beam_directions(azimuth_steps: int, elevations_deg: np.ndarray = LIDAR_ELEVATIONS_DEG,
+                    azimuths: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Unit ray directions in the LiDAR frame, azimuth-major (each azimuth step holds all rings).
 
     Args:
-        azimuth_steps: A, azimuth steps per turn (azimuth j at j * 360 / A degrees from +x).
+        azimuth_steps: A, azimuth steps per turn.
         elevations_deg: (R,) beam elevations, degrees, ring r = elevations_deg[r] (default: the
             32-beam LIDAR_TOP, ring 0 lowest at -30.67 deg).
+        azimuths: (A, R) float64 azimuth of each ring at each step, radians from +x towards +y
+            (``firing_azimuths``), or None for the exact lattice ``j * 2 pi / A``.
 
     Returns:
         dirs: (A * R, 3) float64 unit vectors.
         ring: (A * R,) float32 beam index.
+
+    Raises:
+        ValueError: when ``azimuths`` is not (A, R).
     """
-    az = np.arange(azimuth_steps) * (2 * np.pi / azimuth_steps)
     el = np.radians(np.asarray(elevations_deg, dtype=np.float64))
-    az_g, el_g = np.meshgrid(az, el, indexing="ij")
+    if azimuths is None:
+        az_g = np.broadcast_to((np.arange(azimuth_steps) * (2 * np.pi / azimuth_steps))[:, None],
+                               (azimuth_steps, el.size))
+    elif azimuths.shape != (azimuth_steps, el.size):
+        raise ValueError(f"beam_directions: azimuths must be ({azimuth_steps}, {el.size}) (steps, rings); "
+                         f"got {azimuths.shape}")
+    else:
+        az_g = azimuths
+    el_g = np.broadcast_to(el[None, :], az_g.shape)
     dirs = np.stack([np.cos(el_g) * np.cos(az_g), np.cos(el_g) * np.sin(az_g), np.sin(el_g)], axis=-1)
     ring = np.broadcast_to(np.arange(el.size, dtype=np.float32), az_g.shape)
     return dirs.reshape(-1, 3), ring.reshape(-1).copy()
 
 
 def beam_candidates(global_from_lidar: np.ndarray, world: World, centre: np.ndarray, azimuth_steps: int,
-                    elevations_deg: np.ndarray, max_range: float) -> Callable[[int], "np.ndarray | None"]:
+                    elevations_deg: np.ndarray, max_range: float,
+                    azimuths: np.ndarray | None = None) -> Callable[[int], "np.ndarray | None"]:
     """Culling for ``cast`` on the azimuth-major beam grid: the rays whose azimuth and elevation
     fall within the primitive's bounding sphere as seen from the LiDAR (a conservative superset).
 
     Every point of a sphere at horizontal distance rho > r (LiDAR frame) lies within asin(r / rho)
     of the centre's azimuth, and within asin(r / dist) of its elevation; a ray keeps its azimuth
     and elevation along its length, so no ray outside both windows can hit the primitive.
+    ``azimuths`` are those given to ``beam_directions`` (None: the exact lattice); the azimuth
+    window of the steps widens by how far they stray from the lattice.
     """
     el = np.radians(np.asarray(elevations_deg, dtype=np.float64))
     n_rings = el.size
     step = 2 * np.pi / azimuth_steps
+    # firing azimuths lie within [j + off_lo, j + off_hi] steps of step j
+    off_lo, off_hi = 0.0, 0.0
+    if azimuths is not None:
+        off = azimuths / step - np.arange(azimuth_steps)[:, None]
+        off_lo, off_hi = float(off.min()), float(off.max())
     rel = (centre - global_from_lidar[:3, 3]) @ global_from_lidar[:3, :3]  # LiDAR frame
     radius = bounding_radius(world)
     dist = np.linalg.norm(rel, axis=1)
@@ -81,7 +105,8 @@ def beam_candidates(global_from_lidar: np.ndarray, world: World, centre: np.ndar
             az = np.arange(azimuth_steps)
         else:
             az_c, half_az = np.arctan2(rel[k, 1], rel[k, 0]), np.arcsin(r / rho[k])
-            lo, hi = int(np.floor((az_c - half_az) / step)) - 1, int(np.ceil((az_c + half_az) / step)) + 1
+            lo = int(np.floor((az_c - half_az) / step - off_hi)) - 1
+            hi = int(np.ceil((az_c + half_az) / step - off_lo)) + 1
             az = np.arange(lo, hi + 1) % azimuth_steps if hi - lo + 1 < azimuth_steps else np.arange(azimuth_steps)
         return (az[:, None] * n_rings + rings[None, :]).ravel()
 
@@ -98,17 +123,18 @@ def lidar_sweep(world: World, t: float, global_from_lidar: np.ndarray, azimuth_s
         global_from_lidar: (4, 4) float64 LiDAR pose at t.
         azimuth_steps: azimuth steps per turn; max_range: metres (farther hits are dropped).
         intensity_noise: std of the Gaussian intensity noise, identical for every class.
-        rng: draws the intensity noise.
+        rng: draws the firing azimuths (``firing_azimuths``), then the intensity noise.
         elevations_deg: (R,) beam elevations (default the 32-beam LIDAR_TOP).
 
     Returns:
         Sweep with only the rays that hit something within max_range.
     """
-    dirs_l, ring = beam_directions(azimuth_steps, elevations_deg)
+    azimuths = firing_azimuths(azimuth_steps, len(elevations_deg), rng)
+    dirs_l, ring = beam_directions(azimuth_steps, elevations_deg, azimuths)
     rot, origin = global_from_lidar[:3, :3], global_from_lidar[:3, 3]
     dirs_g = dirs_l @ rot.T
     centre, yaw = world.state(t)
-    select = beam_candidates(global_from_lidar, world, centre, azimuth_steps, elevations_deg, max_range)
+    select = beam_candidates(global_from_lidar, world, centre, azimuth_steps, elevations_deg, max_range, azimuths)
     hits = cast(origin, dirs_g, world, centre, yaw, select)
     keep = np.flatnonzero(hits.t <= max_range)
     rng_t = hits.t[keep]

@@ -7,6 +7,7 @@ import pytest
 
 from lcps_prep.synth import rig
 from lcps_prep.synth.camera import render_camera
+from lcps_prep.synth.firing import firing_azimuths
 from lcps_prep.synth.kitti_rig import HDL64_ELEVATIONS_DEG
 from lcps_prep.synth.lidar import beam_candidates, beam_directions
 from lcps_prep.synth.path import EgoPath, pose_matrix
@@ -88,16 +89,38 @@ def test_render_outputs_are_consistent():
     np.testing.assert_array_equal(r.general[r.object_id > 0], world.cls[r.object_id[r.object_id > 0] - 1])
 
 
+@pytest.mark.parametrize("jitter", [False, True], ids=["lattice", "firing-azimuths"])
 @pytest.mark.parametrize("elevations", [rig.LIDAR_ELEVATIONS_DEG, HDL64_ELEVATIONS_DEG])
-def test_beam_windows_equal_unculled_ray_cast(elevations):
+def test_beam_windows_equal_unculled_ray_cast(elevations, jitter):
     world, path = _street()
     centre, yaw = world.state(0.4)
     pos, heading = path.ego_pose(0.4)
     pose = pose_matrix(pos, heading) @ rig.ego_from_sensor("LIDAR_TOP")
-    dirs_l, _ = beam_directions(240, elevations)
+    azimuths = firing_azimuths(240, len(elevations), np.random.default_rng(4)) if jitter else None
+    dirs_l, _ = beam_directions(240, elevations, azimuths)
     dirs = dirs_l @ pose[:3, :3].T
     everything = np.arange(dirs.shape[0])
-    culled = cast(pose[:3, 3], dirs, world, centre, yaw, beam_candidates(pose, world, centre, 240, elevations, 1e9))
+    select = beam_candidates(pose, world, centre, 240, elevations, 1e9, azimuths)
+    culled = cast(pose[:3, 3], dirs, world, centre, yaw, select)
     brute = cast(pose[:3, 3], dirs, world, centre, yaw, lambda k: everything)
+    np.testing.assert_array_equal(culled.prim, brute.prim)
+    np.testing.assert_array_equal(culled.t, brute.t)
+
+
+def test_beam_windows_follow_azimuths_off_the_lattice():
+    # One ring at elevation 0, 360 steps of 1 degree, every firing 2.2 steps late: step 5 fires at
+    # 7.2 degrees, where a 4 cm cube 20 m away (window +-0.1 degree) sits. A window on the lattice
+    # (steps 6..9) would miss it.
+    az = np.radians(7.2)
+    world = _one_box((20.0 * np.cos(az), 20.0 * np.sin(az), 0.0), (0.02, 0.02, 0.02))
+    centre, yaw = world.state(0.0)
+    elevations = np.array([0.0])
+    azimuths = ((np.arange(360) + 2.2) * (2 * np.pi / 360))[:, None]
+    dirs, _ = beam_directions(360, elevations, azimuths)
+    pose = np.eye(4)
+    culled = cast(pose[:3, 3], dirs, world, centre, yaw, beam_candidates(pose, world, centre, 360, elevations, 1e9,
+                                                                         azimuths))
+    brute = cast(pose[:3, 3], dirs, world, centre, yaw, lambda k: np.arange(360))
+    assert np.flatnonzero(brute.prim == 0).tolist() == [5]
     np.testing.assert_array_equal(culled.prim, brute.prim)
     np.testing.assert_array_equal(culled.t, brute.t)
