@@ -56,8 +56,10 @@ def train(
     fusion: Optional[str] = typer.Option(None, "--fusion", help="override the preset's fusion: none | sc | pvp."),
     sara: Optional[bool] = typer.Option(None, "--sara/--no-sara", help="override the preset's SARA switch."),
     fog: Optional[bool] = typer.Option(None, "--fog/--no-fog", help="override the preset's FOG head switch."),
-    image_weights: Optional[Path] = typer.Option(None, "--image-weights", help="local torchvision resnet18 state dict "
-                                                 "for the image branch (ImageNet init; never downloaded)."),
+    image_weights: Optional[Path] = typer.Option(None, "--image-weights", help="local ImageNet resnet18 file of the "
+                                                 "torchvision model zoo (resnet18-5c106cde.pth, as the official "
+                                                 "code, or resnet18-f37072fd.pth) for the image encoder; never "
+                                                 "downloaded. Without it a fused model's encoder starts random."),
     init_from: Optional[Path] = typer.Option(None, "--init-from", help="warm start: take every weight of the same name "
                                              "and shape from this lcps-train checkpoint (e.g. a LiDAR-only run's "
                                              "best.pt for a fused model); the rest starts fresh."),
@@ -103,6 +105,9 @@ def train(
             cfg = build_config(shards, preset=preset, config=config, epochs=epochs, max_steps=max_steps,
                                batch_size=batch_size, lr=lr, seed=seed, fusion=fusion, sara=sara, fog=fog,
                                image_weights=image_weights, init_from=init_from, loss=loss, overrides=list(set_ or []))
+            warning = image_weights_warning(cfg)
+            if warning is not None and int(os.environ.get("RANK", "0")) == 0:
+                typer.echo(f"lcps-train: warning: {warning}", err=True)
         if workers is not None:
             cfg = dataclasses.replace(cfg, workers=workers)
         apply_threads(resolve_threads(threads, cfg.workers))
@@ -113,6 +118,17 @@ def train(
         best = "-" if result.best_pq is None else f"{100 * result.best_pq:.2f}"
         typer.echo(f"steps {result.step}, epochs {result.epoch}, best val PQ {best}", err=True)
         typer.echo(str(result.run_dir))
+
+
+def image_weights_warning(cfg) -> Optional[str]:
+    """The warning for a fresh run of a model with an image branch but no ``--image-weights``
+    (the paper and the official code start the image encoder from ImageNet ResNet-18), else None."""
+    if not cfg.model.uses_images or cfg.image_weights is not None:
+        return None
+    unless = " (unless the --init-from checkpoint holds a trained image branch)" if cfg.init_from else ""
+    return (f"the model fuses images but no --image-weights was given: its ResNet-18 image encoder starts from "
+            f"random weights{unless}, which is not the paper's recipe (ImageNet ResNet-18: pass --image-weights "
+            "resnet18-5c106cde.pth or resnet18-f37072fd.pth, see the README, lcps-train).")
 
 
 def resumed_config(run_dir: Path):
