@@ -195,7 +195,8 @@ class ShardDataset(Dataset):
 
     def _pasted_labels(self, raw_label: np.ndarray) -> dict[str, torch.Tensor | None]:
         """Label fields of pasted points from their (M,) int64 whole SemanticKITTI labels, mapped as a frame's are."""
-        mapped = self.labels.map_semantickitti(raw_label, f"{self.folder} pasted instances")
+        mapping = self.labels.training_semantickitti if self.label_mode == "train" else self.labels.map_semantickitti
+        mapped = mapping(raw_label, f"{self.folder} pasted instances")
         return self._label_fields((mapped[0], mapped[1], raw_label.astype(np.int64)))
 
     def _labels(self, pts: pa.Table, where: str) -> tuple[np.ndarray, ...] | None:

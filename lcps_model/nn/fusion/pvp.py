@@ -20,7 +20,7 @@ backward in chunks of about ``chunk_pairs`` pairs and saves nothing but its inpu
 int64 pair columns: backward recomputes each chunk (as activation checkpointing would). Peak extra
 memory: the output and the input gradients, O((V + U) C), the (V, 27) neighbour table during the
 search, 2 E int64 pair columns, and O(chunk_pairs (heads C)) temporaries; never O(V^2), never
-O(E C), no (V, C) or (U, C) intermediates (tested in tests/lcps_model/test_pvp.py;
+O(E C), no (V, C) or (U, C) intermediates (tested in tests/lcps_model/nn/test_pvp.py;
 ``benchmarks/pvp_bench.py`` measures it).
 """
 
