@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 JITTER_DRAWS = 7
@@ -67,14 +68,30 @@ def grey(image: torch.Tensor) -> torch.Tensor:
         image: (3, h, w) RGB, uint8 or integer valued.
 
     Returns:
-        (h, w) int64 in 0..255.
+        (h, w) int32 in 0..255.
     """
-    rgb = image.to(torch.int64)
+    rgb = image.to(torch.int32)  # 255 * 65536 fits: no int64 needed
     return (19595 * rgb[0] + 38470 * rgb[1] + 7471 * rgb[2] + 32768) >> 16
 
 
+def blend_table(factor: float) -> torch.Tensor:
+    """``blend(base, value, factor)`` for every uint8 pair, as PIL's ``Image.blend(base, image, factor)``.
+
+    ``base + factor * (value - base)`` in double precision, truncated to an integer; for a factor
+    outside [0, 1] (PIL's extrapolation branch) first rounded to float32 and clipped to [0, 255].
+
+    Returns:
+        (256, 256) uint8, indexed [base, value].
+    """
+    levels = torch.arange(256, dtype=torch.float64)
+    value = levels[:, None] + factor * (levels[None, :] - levels[:, None])
+    if not 0.0 <= factor <= 1.0:
+        value = value.to(torch.float32).clamp(0.0, 255.0)
+    return value.trunc().to(torch.uint8)
+
+
 def blend(base: torch.Tensor, image: torch.Tensor, factor: float) -> torch.Tensor:
-    """``base + factor * (image - base)`` as PIL's ``Image.blend(base, image, factor)`` on uint8 bands.
+    """PIL's blend of ``image`` towards ``base`` (:func:`blend_table`), per element.
 
     Args:
         base: broadcastable to ``image``, integer valued 0..255.
@@ -84,10 +101,11 @@ def blend(base: torch.Tensor, image: torch.Tensor, factor: float) -> torch.Tenso
     Returns:
         (3, h, w) uint8.
     """
-    value = base.to(torch.float64) + factor * (image.to(torch.float64) - base.to(torch.float64))
-    if not 0.0 <= factor <= 1.0:
-        value = value.to(torch.float32).clamp(0.0, 255.0)  # PIL's extrapolation branch: float temp, clipped
-    return value.trunc().to(torch.uint8)
+    # A table lookup is exact and an order of magnitude faster than float arithmetic per pixel;
+    # numpy indexes with the uint8 arrays themselves (torch would need int64 copies first).
+    table = blend_table(factor).numpy()
+    out = table[base.to(torch.uint8).expand_as(image).numpy(), image.numpy()]
+    return torch.from_numpy(np.ascontiguousarray(out))
 
 
 def adjust(image: torch.Tensor, op: str, factor: float) -> torch.Tensor:
@@ -102,10 +120,10 @@ def adjust(image: torch.Tensor, op: str, factor: float) -> torch.Tensor:
         (3, h, w) uint8.
     """
     if op == "brightness":
-        return blend(torch.zeros((), dtype=torch.int64), image, factor)
+        return torch.from_numpy(blend_table(factor)[0].numpy()[image.numpy()])
     if op == "contrast":
         mean = int(float(grey(image).to(torch.float64).mean()) + 0.5)
-        return blend(torch.tensor(mean, dtype=torch.int64), image, factor)
+        return torch.from_numpy(blend_table(factor)[mean].numpy()[image.numpy()])
     if op == "saturation":
         return blend(grey(image).unsqueeze(0), image, factor)
     raise ValueError(f"unknown colour adjustment {op!r}; expected one of {OPS}.")
@@ -151,4 +169,5 @@ def apply_color_jitter(images: torch.Tensor, valid: torch.Tensor, cfg: ColorJitt
     return torch.stack([jitter_image(img, cfg, d) if bool(ok) else img for img, ok, d in zip(images, valid, draws)])
 
 
-__all__ = ["JITTER_DRAWS", "OPS", "ColorJitterConfig", "adjust", "apply_color_jitter", "blend", "grey", "jitter_image"]
+__all__ = ["JITTER_DRAWS", "OPS", "ColorJitterConfig", "adjust", "apply_color_jitter", "blend", "blend_table", "grey",
+           "jitter_image"]

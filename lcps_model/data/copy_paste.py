@@ -203,8 +203,10 @@ def ground_patches(xyz: np.ndarray, sem: np.ndarray, ground: int, cfg: CopyPaste
     if not len(pts):
         return np.zeros((0, 3))
     cells = np.round(pts[:, :2] / cfg.ground_cell).astype(np.int64)
-    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
+    cells -= cells.min(axis=0)
+    # One int64 key per cell, ascending in (x cell, y cell) like a row-wise unique, but a 1-D sort.
+    key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     sums = np.zeros((len(counts), 3))
     np.add.at(sums, inverse, pts)
     return (sums / counts[:, None])[counts >= cfg.ground_min_points]
@@ -227,7 +229,10 @@ def turn(xy: np.ndarray, centre: np.ndarray, choice: int, shift_on_none: bool) -
         return centre - local
     if choice == 3:
         return local if shift_on_none else xy
-    a, b = centre / np.hypot(*centre)
+    radius = float(np.hypot(*centre))
+    if radius == 0.0:
+        return xy  # no azimuth, no axis to turn about (a centre on the sensor's axis)
+    a, b = centre / radius
     if choice == 2:
         a, b = -b, a  # the short axis
     matrix = np.array([[b * b - a * a, -2 * a * b], [2 * a * b, b * b - a * a]])
@@ -325,11 +330,12 @@ def _place(points: np.ndarray, ground: tuple[int, ...], patches: dict[int, np.nd
                 points = rotate_about(points, centre, float((2.0 * _uniform(generator)[0] - 1.0) * cfg.rotate_max))
             placed = points + (target - centre)
             lo, hi = placed.min(axis=0), placed.max(axis=0)
-            inside = np.all((world > lo) & (world < hi), axis=1)
+            near = np.flatnonzero((world[:, 0] > lo[0]) & (world[:, 0] < hi[0]))  # x first: most points fail there
+            inside = near[np.all((world[near, 1:] > lo[1:]) & (world[near, 1:] < hi[1:]), axis=1)]
             things_inside = int(np.count_nonzero(thing[inside]))
             if things_inside / n > cfg.thing_overlap:
                 continue
-            if (int(np.count_nonzero(inside)) - things_inside) / n > cfg.stuff_overlap:
+            if (len(inside) - things_inside) / n > cfg.stuff_overlap:
                 continue
             return placed
     return None

@@ -243,3 +243,9 @@ def test_short_training_run_uses_the_database(synth_shards: Path, tmp_path: Path
     assert refused.exit_code == 1
     assert "nodb: copy-paste needs the shard folder's instance database" in refused.output
     assert "lcps-prep semantickitti" in refused.output and "--no-instance-db" in refused.output
+
+
+def test_turn_of_an_instance_centred_on_the_sensor_axis_is_none():
+    p = np.array([[1.0, 2.0]])
+    for choice in (1, 2):
+        np.testing.assert_array_equal(turn(p, np.zeros(2), choice, False), p)
