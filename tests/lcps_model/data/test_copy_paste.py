@@ -226,6 +226,8 @@ def test_generated_kitti_dataset_pastes_with_consistent_bookkeeping(synth_shards
         assert torch.equal(out.pair_point, raw.pair_point)  # pasted points have no pairs
         assert torch.equal(out.sem[: raw.num_points], raw.sem)
         assert VOCAB.is_thing(out.sem[raw.num_points:].numpy()).all()
+        again = ds[(0, seed)]  # the sample's seed alone decides the paste
+        assert torch.equal(again.xyz, out.xyz) and torch.equal(again.inst, out.inst)
     assert grew > 0
 
 
