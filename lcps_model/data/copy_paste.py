@@ -27,8 +27,8 @@ defect is kept only with ``none_turn_shift`` (the ``-official`` presets).
 
 The official code draws the count once per run (``random.randint(2, 10)`` in its constructor), which
 makes the number of pasted instances a property of the run, not of the frame; here it is drawn per
-frame from the same range. A frame without a patch for a drawn class pastes nothing for it (the
-official code stops with an error there).
+frame from the same range. A frame without a patch for a drawn class, or a class without an
+instance in the database, pastes nothing for it (the official code stops with an error there).
 
 Pasted points get no point-camera pair (no image feature), and a new instance label unique in the
 frame; every per-point field of the sample is extended (:func:`extend_points`).
@@ -106,9 +106,8 @@ class CopyPasteConfig:
         lo, hi = self.count_range
         if not 0 <= lo <= hi:
             raise ValueError(f"CopyPasteConfig.count_range={self.count_range}; expected 0 <= lo <= hi.")
-        for name in ("ground_cell",):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"CopyPasteConfig.{name}={getattr(self, name)} must be > 0.")
+        if not self.ground_cell > 0:
+            raise ValueError(f"CopyPasteConfig.ground_cell={self.ground_cell} must be > 0 metres.")
         for name in ("ground_min_points", "patches_per_ground", "tries_per_patch", "max_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"CopyPasteConfig.{name}={getattr(self, name)} must be >= 1.")
@@ -162,6 +161,9 @@ class PasteClasses:
             raise ValueError(f"{where}: augment.copy_paste.class_ground names {unknown}, which are not classes of these "
                              f"shards ({list(names)}); copy-paste is for SemanticKITTI shards.")
         pairs = sorted((index[t], tuple(index[n] for n in g)) for t, g in cfg.class_ground)
+        if not pairs:
+            raise ValueError(f"{where}: augment.copy_paste.class_ground is empty; list the thing classes to paste or "
+                             f"turn copy-paste off (augment.copy_paste.enabled=false).")
         not_things = [names[t] for t, _ in pairs if t not in set(things)]
         if not_things:
             raise ValueError(f"{where}: augment.copy_paste.class_ground pastes {not_things}, which are not thing classes.")
@@ -291,7 +293,7 @@ def paste_instances(xyz: np.ndarray, sem: np.ndarray, raw_label: np.ndarray, sou
             placed = _place(points.astype(np.float64), classes.ground[k], patches, world, thing, cfg, generator)
             if placed is not None:
                 if next_id > 0xFFFF:
-                    raise ValueError(f"copy-paste: no free instance number left in the frame (raw label bits 16..31).")
+                    raise ValueError("copy-paste: no free instance number left in the frame (raw label bits 16..31).")
                 label = (int(source.raw_label[row]) & 0xFFFF) | (next_id << 16)
                 next_id += 1
                 world = np.concatenate([world, placed])
@@ -381,7 +383,7 @@ def extend_points(sample: FrameSample, xyz: torch.Tensor, intensity: torch.Tenso
     return sample.replace(**changes)
 
 
-LabelFields = Callable[[np.ndarray], dict[str, "torch.Tensor | None"]]
+LabelFields = Callable[[np.ndarray], "dict[str, torch.Tensor | None]"]
 """Raw labels (M,) int64 -> the per-point label fields of FrameSample (ShardDataset._label_fields)."""
 
 
