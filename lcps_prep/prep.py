@@ -300,12 +300,12 @@ def run_prep(
         return _run_locked(config, out, reader, scenes, partial, plans, workers, command, progress, t0, threads)
 
 
-def _instance_db(config: PrepConfig, out: Path, manifest: Manifest) -> dict:
+def _instance_db(config: PrepConfig, out: Path, manifest: Manifest, workers: int) -> dict:
     """Write (or, with ``instance_db`` off, remove) the folder's instance database; its manifest record."""
     if not config.instance_db:
         (out / INSTANCE_DB_FILE).unlink(missing_ok=True)
         return {"written": False, "reason": "prepped with --no-instance-db"}
-    return write_instance_db(out, [s["name"] for s in manifest.shards], manifest.vocabulary)
+    return write_instance_db(out, [s["name"] for s in manifest.shards], manifest.vocabulary, workers=workers)
 
 
 def _select_scenes(reader: FrameReader, config: PrepConfig) -> tuple[list[str], dict | None]:
@@ -397,7 +397,7 @@ def _run_locked(config: PrepConfig, out: Path, reader: FrameReader, scenes: list
     if partial is not None:
         manifest = dataclasses.replace(manifest, extra={**manifest.extra, "split_partial": partial})
     if config.dataset == "semantickitti":
-        manifest = dataclasses.replace(manifest, extra={**manifest.extra, MANIFEST_KEY: _instance_db(config, out, manifest)})
+        manifest = dataclasses.replace(manifest, extra={**manifest.extra, MANIFEST_KEY: _instance_db(config, out, manifest, workers)})
     write_manifest(manifest, out)
     return PrepResult(out=out, manifest=manifest, seconds=time.perf_counter() - t0, shards_written=len(todo), shards_reused=reused)
 
