@@ -226,6 +226,8 @@ def test_generated_kitti_dataset_pastes_with_consistent_bookkeeping(synth_shards
         assert torch.equal(out.pair_point, raw.pair_point)  # pasted points have no pairs
         assert torch.equal(out.sem[: raw.num_points], raw.sem)
         assert VOCAB.is_thing(out.sem[raw.num_points:].numpy()).all()
+        again = ds[(0, seed)]  # the sample's seed alone decides the paste
+        assert torch.equal(again.xyz, out.xyz) and torch.equal(again.inst, out.inst)
     assert grew > 0
 
 
@@ -243,3 +245,9 @@ def test_short_training_run_uses_the_database(synth_shards: Path, tmp_path: Path
     assert refused.exit_code == 1
     assert "nodb: copy-paste needs the shard folder's instance database" in refused.output
     assert "lcps-prep semantickitti" in refused.output and "--no-instance-db" in refused.output
+
+
+def test_turn_of_an_instance_centred_on_the_sensor_axis_is_none():
+    p = np.array([[1.0, 2.0]])
+    for choice in (1, 2):
+        np.testing.assert_array_equal(turn(p, np.zeros(2), choice, False), p)
