@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from schemas.names import check_path_component, check_shard_name
 from schemas.tables import SCHEMA_VERSION, check_schema_version
 from schemas.vocabulary import ClassVocabulary
 
@@ -122,6 +123,11 @@ def _check_types(data: dict, path: Path) -> None:
     for i, shard in enumerate(data["shards"]):
         if not isinstance(shard, dict) or not isinstance(shard.get("name"), str):
             raise ValueError(f"{path}: shards[{i}] is not an object with a 'name'; re-run `lcps-prep`.")
+        check_shard_name(shard["name"], f"{path} shards[{i}]")  # it names the shard's files
+    for i, scene in enumerate(data["scenes"]):
+        check_path_component(scene, "scene name", f"{path} scenes[{i}]")
+    for i, camera in enumerate(data["cameras"]):
+        check_path_component(camera, "camera name", f"{path} cameras[{i}]")
 
 
 __all__ = ["Manifest", "read_manifest", "write_manifest", "MANIFEST_NAME", "SCHEMA_VERSION"]

@@ -16,6 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from schemas.manifest import Manifest, read_manifest
+from schemas.names import check_path_component
 from schemas.tables import TABLES
 from schemas.verify import check_part_sizes, open_parquet, read_parquet, read_row_group
 
@@ -127,6 +128,21 @@ class ShardReader:
         self._index = {tok: i for i, tok in enumerate(self.frames.column("lidar_token").to_pylist())}
         self._shard = self.frames.column("shard").to_pylist()
         self._row_group = self.frames.column("row_group").to_pylist()
+        self._check_names([self._path("frames", s["name"]) for s, part in zip(self.manifest.shards, parts)
+                           for _ in range(part.num_rows)])
+
+    def _check_names(self, origin: list[Path]) -> None:
+        """Tokens, scene names and shard references of the frames table become file names downstream
+        (prediction files, shard paths): refuse any that is not a plain name, naming the frames part
+        (``origin[i]``: the part frame i was read from)."""
+        listed = {s["name"] for s in self.manifest.shards}
+        for i, shard in enumerate(self._shard):
+            if shard not in listed:
+                raise ValueError(f"{origin[i]}: frame {i} refers to shard {shard!r}, which the manifest does not "
+                                 f"list; the shard files were changed after prep: re-run `lcps-prep`.")
+        for column, what in (("lidar_token", "lidar_token"), ("scene_name", "scene name")):
+            for i, value in enumerate(self.frames.column(column).to_pylist()):
+                check_path_component(value, what, f"{origin[i]} (frame {i})")
 
     def _path(self, table: str, shard: str) -> Path:
         return self.folder / table / f"{shard}.parquet"

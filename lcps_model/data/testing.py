@@ -84,7 +84,7 @@ def write_tiny_shards(
     shards = []
     big_w, big_h = original_size
     for f in range(num_frames):
-        token = f"tok{f:04d}"
+        token = f"{f:032x}" if dataset == "nuscenes" else f"tok{f:04d}"  # nuScenes tokens: 32 hex digits
         shard = f"part-{f // frames_per_shard:05d}"
         xyz, labels = _frame_points(rng, points_per_frame, dataset)
         n = len(xyz)

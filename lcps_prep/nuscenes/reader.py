@@ -13,6 +13,7 @@ from lcps_prep.nuscenes.sensor_files import read_lidarseg, read_panoptic, read_p
 from lcps_prep.nuscenes.splits import choose_scenes, preview
 from lcps_prep.nuscenes.tables import load_table, require_table, resolve, table_path
 from lcps_prep.records import CameraRecord, FrameRef, LidarFrame
+from schemas.names import is_path_component
 
 LIDAR_CHANNEL = "LIDAR_TOP"
 CAMERAS: tuple[str, ...] = (
@@ -224,6 +225,11 @@ class NuScenesReader:
                         f"{self._paths['sample_data']}: sample {token!r} of scene {name!r} has no {LIDAR_CHANNEL} keyframe; "
                         f"every sample needs one. Re-extract the metadata."
                     )
+                if not is_path_component(lidar) or not is_path_component(name):
+                    # Tokens and scene names become file names (shards, prediction files).
+                    raise PrepError(f"{self._paths['sample_data']}: {LIDAR_CHANNEL} keyframe token {lidar!r} of scene "
+                                    f"{name!r} is not a plain name (letters, digits, '_', '-', '.'; no path "
+                                    f"separator or '..'); the tables were changed: re-extract the metadata.")
                 refs.append(FrameRef(lidar_token=lidar, scene_name=name))
         return refs
 

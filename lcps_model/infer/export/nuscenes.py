@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.atomic import write_bytes_atomic, write_text_atomic
+from schemas.names import check_nuscenes_token
 
 INSTANCE_LIMIT = 1000
 """nuScenes panoptic values are ``class * 1000 + instance``: instance ids must stay below 1000."""
@@ -149,6 +150,7 @@ class NuScenesSubmission:
         Returns:
             (lidarseg path, panoptic path).
         """
+        check_nuscenes_token(token, f"{self.out}")  # it names the files
         seg = lidarseg_values(semantic, self.num_classes, self.ignore_index, where=token)
         pan = panoptic_values(panoptic_class, instance, self.things, self.num_classes, where=token)
         if seg.shape != pan.shape:

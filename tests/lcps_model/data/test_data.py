@@ -54,10 +54,10 @@ def test_bad_class_block_is_named():
 def test_dataset_reads_one_frame_by_row_group(tmp_path):
     folder = write_tiny_shards(tmp_path / "s", num_frames=5, points_per_frame=300, frames_per_shard=2)
     ds = ShardDataset(folder, load_images=True)
-    assert len(ds) == 5 and ds.tokens[3] == "tok0003"
+    assert len(ds) == 5 and ds.tokens[3] == f"{3:032x}"
     s = ds[3]
     points = pq.ParquetFile(folder / "points" / "part-00001.parquet").read_row_group(1)
-    assert s.token == "tok0003" and s.num_points == 300
+    assert s.token == f"{3:032x}" and s.num_points == 300
     np.testing.assert_array_equal(s.xyz[:, 0].numpy(), points.column("x").to_numpy())
     assert s.xyz.dtype == torch.float32 and s.sem.dtype == torch.int64
     expected = np.asarray(nuscenes_class_info()["general_to_challenge"])[points.column("panoptic").to_numpy() // 1000]

@@ -13,7 +13,7 @@ def test_collate_offsets_and_pair_rows(tmp_path):
     ds = ShardDataset(write_tiny_shards(tmp_path / "s", num_frames=3, points_per_frame=50), load_images=True)
     frames = [ds[0], ds[2]]
     batch = collate_frames(frames)
-    assert batch.offsets.tolist() == [0, 50, 100] and batch.tokens == ["tok0000", "tok0002"]
+    assert batch.offsets.tolist() == [0, 50, 100] and batch.tokens == [f"{0:032x}", f"{2:032x}"]
     assert batch.points.batch_index.tolist() == [0] * 50 + [1] * 50
     assert batch.images.shape == (2, 6, 3, 36, 64) and batch.points.camera_size.shape == (2, 6, 2)
     # pair rows index the concatenated points: the pair's point is the frame's point

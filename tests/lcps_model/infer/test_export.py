@@ -22,10 +22,11 @@ def test_nuscenes_submission_layout_and_dtypes(tmp_path):
     semantic = np.array([4, 4, 11, 16, 7])
     pclass = np.array([4, 4, 11, 16, 0])  # last: a thing point left without an instance (void)
     inst = np.array([2, 2, 0, 0, 0])
-    seg_path, pan_path = sub.write("abc", semantic, pclass, inst)
+    token = "0123456789abcdef0123456789abcdef"  # nuScenes tokens: 32 hex digits
+    seg_path, pan_path = sub.write(token, semantic, pclass, inst)
     meta = sub.finish()
-    assert seg_path == tmp_path / "lidarseg" / "mini_val" / "abc_lidarseg.bin"
-    assert pan_path == tmp_path / "panoptic" / "mini_val" / "abc_panoptic.npz"
+    assert seg_path == tmp_path / "lidarseg" / "mini_val" / f"{token}_lidarseg.bin"
+    assert pan_path == tmp_path / "panoptic" / "mini_val" / f"{token}_panoptic.npz"
     assert meta == tmp_path / "mini_val" / "submission.json"
     assert np.fromfile(seg_path, dtype=np.uint8).tolist() == [4, 4, 11, 16, 7]
     with np.load(pan_path) as npz:

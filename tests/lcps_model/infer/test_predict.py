@@ -107,7 +107,7 @@ def test_export_unlabelled_shards_needs_eval_set(tmp_path):
     summary = export_predictions(ckpt, shards, tmp_path / "o", eval_set="test", render=1, progress=False)
     assert (summary.frames, summary.points, summary.eval_set) == (2, 180, "test")
     assert sorted(p.name for p in (tmp_path / "o" / "lidarseg" / "test").iterdir()) == [
-        "tok0000_lidarseg.bin", "tok0001_lidarseg.bin"]
+        f"{0:032x}_lidarseg.bin", f"{1:032x}_lidarseg.bin"]
     assert len(list((tmp_path / "o" / "panoptic" / "test").iterdir())) == 2
     assert (tmp_path / "o" / "test" / "submission.json").is_file() and len(summary.pictures) == 2
     assert "predicted 2 frames, 180 points" in summary.format_text()

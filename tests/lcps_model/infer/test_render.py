@@ -52,7 +52,8 @@ def test_render_frame_writes_pngs_of_the_right_size(tmp_path, dataset, grid):
     instance = np.where(np.isin(semantic, things), rng.integers(1, 4, n), 0)
     view = BevView(extent=30.0, pixels_per_metre=4.0)
     bev_path, cam_path = render_frame(frame, semantic, instance, semantic, classes, tmp_path / "png", view)
-    assert bev_path.name == "tok0000_bev.png" and cam_path.name == "tok0000_cameras.png"
+    token = f"{0:032x}" if dataset == "nuscenes" else "tok0000"
+    assert bev_path.name == f"{token}_bev.png" and cam_path.name == f"{token}_cameras.png"
     bev = cv2.imread(str(bev_path))
     assert bev.shape == (240, 480, 3)
     cams = cv2.imread(str(cam_path))

@@ -40,7 +40,7 @@ def test_two_ranks_different_data_identical_weights(tmp_path):
     assert len(ranks[0]["tokens"]) == len(ranks[1]["tokens"]) == 2
     # one epoch of 4 frames split over 2 ranks: disjoint halves that cover every frame
     assert set(ranks[0]["tokens"]).isdisjoint(ranks[1]["tokens"])
-    assert sorted(ranks[0]["tokens"] + ranks[1]["tokens"]) == [f"tok{i:04d}" for i in range(4)]
+    assert sorted(ranks[0]["tokens"] + ranks[1]["tokens"]) == [f"{i:032x}" for i in range(4)]
     lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["step"] for x in lines] == [1, 2]  # rank 0 alone writes
     w0, w1 = (torch.load(tmp_path / f"weights{r}.pt") for r in range(2))
