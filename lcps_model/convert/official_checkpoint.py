@@ -21,6 +21,7 @@ from lcps_model.convert.state_dict import ConversionReport, convert_official_sta
 from lcps_model.nn.network import LCPSNet
 from lcps_model.train.checkpoint import save_checkpoint
 from lcps_model.train.config import run_preset, with_dataset
+from lcps_model.train.finite_weights import check_finite_weights
 from schemas.classes import nuscenes_class_info, semantickitti_class_info
 
 DATASETS = {"nuscenes": nuscenes_class_info, "semantickitti": semantickitti_class_info}
@@ -32,7 +33,8 @@ def read_official_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]
     """The tensors of an official checkpoint: a raw state dict, or one nested under :data:`NESTED_KEYS`.
 
     Raises:
-        FileNotFoundError: no such file. ValueError: unreadable, or no state dict inside (names the keys).
+        FileNotFoundError: no such file. ValueError: unreadable, no state dict inside (names the keys),
+            or tensors that hold NaN / inf or are not dense (named).
     """
     path = Path(path)
     if not path.is_file():
@@ -44,13 +46,19 @@ def read_official_state_dict(path: str | os.PathLike) -> dict[str, torch.Tensor]
     if isinstance(data, Mapping):
         for key in NESTED_KEYS:
             if isinstance(data.get(key), Mapping) and _is_state_dict(data[key]):
-                return dict(data[key])
+                return _checked(dict(data[key]), path)
         if _is_state_dict(data):
-            return dict(data)
+            return _checked(dict(data), path)
         keys = ", ".join(map(str, list(data)[:8]))
         raise ValueError(f"{path}: holds no state dict of tensors (top-level keys: {keys}); expected the official "
                          f"ptBEVnet state_dict, raw or under one of {', '.join(NESTED_KEYS)}.")
     raise ValueError(f"{path}: holds a {type(data).__name__}, not a state dict.")
+
+
+def _checked(state: dict[str, torch.Tensor], path: Path) -> dict[str, torch.Tensor]:
+    check_finite_weights(state, str(path), "refusing to convert it: the network it describes computes nothing "
+                         "useful (a diverged run or a damaged file).")
+    return state
 
 
 def _is_state_dict(data: Mapping) -> bool:

@@ -156,6 +156,24 @@ class ShardDataset(Dataset):
             eval_inst=None if labels is None or len(labels) < 3 else torch.from_numpy(labels[2]),
         )
 
+    def check_labelled(self, purpose: str) -> None:
+        """Refuse unlabelled shards up front (their first frame's label columns are all null), before a
+        command has written or deleted anything.
+
+        Args:
+            purpose: what needs the labels ("training", "validation"), named in the message.
+
+        Raises:
+            ValueError: naming the folder and the frame.
+        """
+        if len(self) == 0:
+            return
+        where = f"{self.folder} frame 0 ({self.tokens[0]})"
+        if self._labels(self._table("points", 0, _POINT_COLUMNS), where) is None:
+            raise ValueError(f"{self.folder}: frame 0 ({self.tokens[0]}) has no labels, and {purpose} needs labelled "
+                             f"shards (nuScenes v1.0-test and SemanticKITTI 11-21 have none); pass shards prepped "
+                             f"from a labelled split.")
+
     def _labels(self, pts: pa.Table, where: str) -> tuple[np.ndarray, ...] | None:
         """(sem, inst) or, for SemanticKITTI, (sem, inst, official instance key); None unlabelled."""
         def column(name: str) -> np.ndarray | None:

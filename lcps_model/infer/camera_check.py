@@ -31,7 +31,8 @@ def check_cameras(trained_cameras: Sequence[str] | None, manifest: Manifest, use
                          f"the shards with those cameras, or evaluate a LiDAR-only checkpoint.")
     if not manifest.cameras or int(manifest.counts.get("pairs", 1)) == 0:
         raise ValueError(f"{folder}: holds no camera images / point-pixel pairs, but {checkpoint} is a fusion "
-                         f"model that needs them.")
+                         f"model that needs them; use shards prepped with cameras, or a LiDAR-only model "
+                         f"(lcps-train --fusion none).")
 
 
 __all__ = ["check_cameras"]

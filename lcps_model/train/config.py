@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,6 +25,19 @@ from lcps_model.infer.postprocess import PostprocessConfig
 from lcps_model.train.losses import LossConfig
 
 __all__ = ["TrainConfig", "apply_overrides", "check_dataset", "run_preset", "run_preset_names", "with_dataset"]
+
+
+MAX_COUNT = 2**31 - 1
+"""Largest epoch / step / frame count a config may hold."""
+MAX_BATCH_SIZE = 4096
+"""Largest frames per step per process (the paper trains 2 per GPU)."""
+MAX_SEED = 2**63 - 1
+"""torch.manual_seed's range."""
+MAX_LR = 1000.0
+"""Largest learning rate and decay factor: their product stays far inside float32, where Adam's update
+is computed (a larger one overflows the update itself instead of reaching the finite-weights check)."""
+MAX_WORKERS = 1024
+"""Largest DataLoader worker count (the CLIs also cap it to the usable CPUs)."""
 
 
 @dataclass(frozen=True)
@@ -86,20 +100,30 @@ class TrainConfig:
     sync_bn: bool = False
 
     def __post_init__(self) -> None:
-        positive = {"epochs": self.epochs, "batch_size": self.batch_size, "log_every": self.log_every,
-                    "checkpoint_every": self.checkpoint_every}
+        # Upper bounds keep every count inside the int64 / islice / RNG-seed ranges the loop hands them
+        # to, so a typo is one message here instead of an overflow deep in a DataLoader worker.
+        counts = {"epochs": (self.epochs, MAX_COUNT), "batch_size": (self.batch_size, MAX_BATCH_SIZE),
+                  "log_every": (self.log_every, MAX_COUNT), "checkpoint_every": (self.checkpoint_every, MAX_COUNT)}
         for name in ("max_steps", "val_every_steps", "max_val_frames"):
             if getattr(self, name) is not None:
-                positive[name] = getattr(self, name)
-        for name, value in positive.items():
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"TrainConfig.{name}={value!r} must be a positive integer.")
-        if not self.lr > 0:
-            raise ValueError(f"TrainConfig.lr={self.lr} must be > 0.")
+                counts[name] = (getattr(self, name), MAX_COUNT)
+        for name, (value, top) in counts.items():
+            if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= top:
+                raise ValueError(f"TrainConfig.{name}={value!r} must be an integer in 1..{top}.")
+        for name, value, top in (("seed", self.seed, MAX_SEED), ("workers", self.workers, MAX_WORKERS)):
+            if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= top:
+                raise ValueError(f"TrainConfig.{name}={value!r} must be an integer in 0..{top}.")
+        if not (math.isfinite(self.lr) and 0 < self.lr <= MAX_LR):
+            raise ValueError(f"TrainConfig.lr={self.lr} must be a finite number in (0, {MAX_LR:g}] (paper: 0.004).")
         if not 0.0 < self.lr_decay_at <= 1.0:
             raise ValueError(f"TrainConfig.lr_decay_at={self.lr_decay_at} must be a run fraction in (0, 1].")
-        if self.workers < 0:
-            raise ValueError(f"TrainConfig.workers={self.workers} must be >= 0.")
+        if not (math.isfinite(self.lr_decay_factor) and 0 < self.lr_decay_factor <= MAX_LR):
+            raise ValueError(f"TrainConfig.lr_decay_factor={self.lr_decay_factor} must be a finite number in "
+                             f"(0, {MAX_LR:g}] (paper: 0.1).")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise ValueError(f"TrainConfig.weight_decay={self.weight_decay} must be a finite number >= 0.")
+        if self.grad_clip is not None and not (math.isfinite(self.grad_clip) and self.grad_clip > 0):
+            raise ValueError(f"TrainConfig.grad_clip={self.grad_clip} must be a finite number > 0, or null (no clipping).")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready nested dict (the ``train`` block of config.json)."""

@@ -16,6 +16,7 @@ import json
 import math
 import os
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,14 +28,16 @@ from tqdm import tqdm
 from lcps_model.data.collate import collate_frames
 from lcps_model.data.dataset import ShardDataset
 from lcps_model.data.sampler import FrameSampler
+from lcps_model.infer.camera_check import check_cameras
 from lcps_model.infer.evaluate import evaluate_dataset
 from lcps_model.nn.network import LCPSNet
 from lcps_model.train.checkpoint import load_checkpoint, restore_rng_state, rng_state, save_checkpoint, unwrap
 from lcps_model.train.config import TrainConfig, check_dataset
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
-from lcps_model.train.run_folder import append_metrics, check_resume_shards, prepare_fresh_run, truncate_metrics
+from lcps_model.train.run_folder import (append_metrics, check_resume_shards, prepare_fresh_run, run_lock, shard_record,
+                                         truncate_metrics)
 from lcps_model.train.schedule import step_decay
-from lcps_model.train.step import NonFiniteLoss, train_step
+from lcps_model.train.step import NonFiniteLoss, NonFiniteWeights, train_step
 from lcps_model.train.tensorboard import TensorBoardLog
 from lcps_model.train.warm_start import warm_start_from_file
 from schemas.atomic import remove_stale_temporaries, write_text_atomic
@@ -42,7 +45,8 @@ from schemas.manifest import read_manifest
 
 
 class NonFiniteLossError(RuntimeError):
-    """The loss became NaN or infinite; the message names the step and every loss term."""
+    """The loss, or the weights after a step, became NaN or infinite; the message names the step, every
+    loss term and what ``last.pt`` holds (nothing non-finite is ever saved)."""
 
 
 @dataclass
@@ -93,6 +97,10 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
         NonFiniteLossError: a step's loss is NaN / inf on any rank.
         ValueError / FileNotFoundError: bad shards, config or shard mismatch on resume, missing checkpoint.
         FileExistsError: a fresh run into a folder holding an earlier run, without ``overwrite``.
+        RunFolderLocked: another process is writing ``run_dir``.
+
+    Every input is checked (shards, their labels and pairs, the config, the warm-start checkpoint)
+    before the run folder is locked and, for a fresh run with ``overwrite``, emptied of the old run.
     """
     run_dir = Path(run_dir)
     events = TensorBoardLog(run_dir / "tensorboard") if tensorboard else None  # a missing extra fails here
@@ -103,10 +111,11 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
     # resumed run restores the saved state inside the fork.
     devices = [ctx.device.index or 0] if ctx.device.type == "cuda" else []
     try:
-        with torch.random.fork_rng(devices=devices):
+        with torch.random.fork_rng(devices=devices), ExitStack() as held:
             torch.manual_seed(cfg.seed)
             return _train(cfg, Path(train_folder), run_dir, None if val_folder is None else Path(val_folder), resume,
-                          ctx, stop_after_steps, progress and ctx.is_main, overwrite, events if ctx.is_main else None)
+                          ctx, stop_after_steps, progress and ctx.is_main, overwrite, events if ctx.is_main else None,
+                          held)
     finally:
         if events is not None:
             events.close()
@@ -116,9 +125,9 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
 
 def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path | None, resume: bool,
            ctx: DistContext, stop_after_steps: int | None, progress: bool, overwrite: bool = False,
-           events: TensorBoardLog | None = None) -> TrainResult:
+           events: TensorBoardLog | None = None, held: ExitStack | None = None) -> TrainResult:
     if resume:
-        check_resume_shards(run_dir, train_folder)
+        check_resume_shards(run_dir, train_folder, val_folder)
     classes = read_manifest(train_folder).classes
     check_dataset(cfg, classes, str(train_folder))
     model_cfg, loss_cfg = cfg.model, cfg.loss
@@ -130,6 +139,11 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
         if val_ds.manifest.classes["names"] != classes["names"]:
             raise ValueError(f"{val_folder}: class names differ from the training shards {train_folder}; "
                              f"validate on shards of the same dataset.")
+    for folder, ds, purpose in ((train_folder, train_ds, "training"), (val_folder, val_ds, "validation")):
+        if ds is not None:
+            ds.check_labelled(purpose)
+            # The same refusal as lcps-eval's for a fusion checkpoint (lcps_model.infer.camera_check).
+            check_cameras(None, ds.manifest, model_cfg.uses_images, folder, f"the run's model ({purpose} shards)")
 
     # Weight init draws from the global RNG: seed it inside a fork so the caller's state is untouched.
     with torch.random.fork_rng(devices=[]):
@@ -143,13 +157,16 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     total_steps = cfg.max_steps if cfg.max_steps is not None else cfg.epochs * steps_per_epoch
     scheduler = step_decay(optimizer, total_steps, cfg.lr_decay_at, cfg.lr_decay_factor)
 
-    resolved = {"train": cfg.to_dict(), "train_shards": str(train_folder),
-                "val_shards": None if val_folder is None else str(val_folder), "world_size": ctx.world_size,
+    resolved = {"train": cfg.to_dict(), "train_shards": shard_record(train_folder),
+                "val_shards": shard_record(val_folder), "world_size": ctx.world_size,
                 "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
                 "warm_start": None if warm is None else {"source": warm.source, "loaded": len(warm.loaded),
                                                          "missing": list(warm.missing), "unused": list(warm.unused)}}
     step = epoch = step_in_epoch = 0
     best_pq: float | None = None
+    saved_step: int | None = None  # the step last.pt holds (None: this run has not written one)
+    if ctx.is_main and held is not None:
+        held.enter_context(run_lock(run_dir))  # every input check has passed: nothing was touched before
     if resume:
         state = load_checkpoint(run_dir / "last.pt", map_location=ctx.device)
         if state.get("classes", {}).get("names") != classes["names"]:
@@ -163,6 +180,7 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step, epoch, step_in_epoch, best_pq = state["step"], state["epoch"], state["step_in_epoch"], state["best_pq"]
+        saved_step = step
         restore_rng_state(state["rng"])
         if ctx.is_main:
             truncate_metrics(run_dir / "metrics.jsonl", step)
@@ -181,9 +199,15 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
                 "cameras": list(train_ds.manifest.cameras)}
 
     def checkpoint(name: str) -> None:
+        nonlocal saved_step
         if ctx.is_main:
             save_checkpoint(run_dir / name, state())
+        saved_step = step
         barrier(ctx)
+
+    def last_saved() -> str:
+        return (f"{run_dir / 'last.pt'} holds step {saved_step}, the last checkpoint" if saved_step is not None
+                else f"this run has written no {run_dir / 'last.pt'} yet")
 
     def log(record: dict) -> None:
         if ctx.is_main:
@@ -226,7 +250,13 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
                 raise NonFiniteLossError(
                     f"step {step + 1} (epoch {epoch}): loss is not finite on at least one rank; terms on rank "
                     f"{ctx.rank}: {err.terms}. Lower the learning rate (--lr), set grad_clip "
-                    f"(--set grad_clip=10), or check the shards for bad points; last.pt holds the last good state.") from None
+                    f"(--set grad_clip=10), or check the shards for bad points; {last_saved()}.") from None
+            except NonFiniteWeights as err:
+                raise NonFiniteLossError(
+                    f"step {step + 1} (epoch {epoch}): the update made {len(err.names)} weight tensor(s) NaN/inf "
+                    f"on at least one rank (e.g. {', '.join(err.names[:3])}; loss terms on rank {ctx.rank} before "
+                    f"it: {err.terms}); stopped without saving them. Lower the learning rate (--lr) or set "
+                    f"grad_clip (--set grad_clip=10); {last_saved()}.") from None
             scheduler.step()
             step += 1
             step_in_epoch += 1

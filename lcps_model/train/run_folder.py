@@ -1,19 +1,82 @@
-"""Run-folder safety: a fresh run never mixes with an old one, a resumed run's log has each step once.
+"""Run-folder safety: a fresh run never mixes with an old one, a resumed run's log has each step once,
+a run resumes only on the data it started with, and one process at a time writes a run folder.
 
-Files of a run folder: ``config.json``, ``metrics.jsonl``, ``last.pt``, ``best.pt``.
+Files of a run folder: ``config.json``, ``metrics.jsonl``, ``last.pt``, ``best.pt``, and ``.lock``
+(held by the writing process; docs/design.md, Untrusted files and outputs).
 """
 
 from __future__ import annotations
 
 import errno
+import fcntl
+import hashlib
 import json
 import os
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from schemas.atomic import write_text_atomic
+from schemas.manifest import MANIFEST_NAME, read_manifest
+from schemas.tables import TABLES
+from schemas.verify import sha256_of
 
 RUN_FILES = ("config.json", "metrics.jsonl", "last.pt", "best.pt")
+LOCK_NAME = ".lock"
+
+
+class RunFolderLocked(RuntimeError):
+    """Another process is writing the run folder; the message names its pid."""
+
+
+@contextmanager
+def run_lock(run_dir: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``run_dir`` (``RUN/.lock``, holding this process's pid) while inside.
+
+    The lock is the kernel's (``flock``): it goes with its holder, however that process ends.
+
+    Raises:
+        RunFolderLocked: another process holds it (the message names the pid written in the lock file).
+    """
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / LOCK_NAME
+    handle = open(path, "a+")
+    try:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "unknown"
+            raise RunFolderLocked(f"{run_dir}: another lcps-train (pid {holder}) is writing this run folder (it holds "
+                                  f"{path}); wait for it to finish, stop it, or choose another --out.") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        yield
+    finally:
+        handle.close()
+
+
+def manifest_digest(folder: Path) -> str:
+    """The shards' content digest: sha256 over ``folder/manifest.json`` (which records every part's sha256)
+    and, for any part whose sha256 the manifest does not record, over that part's own hash."""
+    folder = Path(folder)
+    digest = hashlib.sha256((folder / MANIFEST_NAME).read_bytes())
+    for shard in read_manifest(folder).shards:
+        files = shard.get("files") if isinstance(shard.get("files"), dict) else {}
+        for table in TABLES:
+            if not isinstance(files.get(table), dict) or "sha256" not in files[table]:
+                part = folder / table / f"{shard['name']}.parquet"
+                digest.update(sha256_of(part).encode() if part.is_file() else b"missing")
+    return digest.hexdigest()
+
+
+def shard_record(folder: Path | None) -> dict[str, Any] | None:
+    """How a run folder records a shard folder: its absolute path and its manifest digest (None for None)."""
+    if folder is None:
+        return None
+    return {"path": str(Path(folder).resolve()), "manifest_sha256": manifest_digest(folder)}
 
 
 def prepare_fresh_run(run_dir: Path, overwrite: bool) -> None:
@@ -63,12 +126,41 @@ def read_run_config(run_dir: Path) -> dict[str, Any]:
     return data
 
 
-def check_resume_shards(run_dir: Path, train_folder: Path) -> None:
-    """Refuse to resume a run on other training shards than it started with (names both folders)."""
-    saved = read_run_config(run_dir).get("train_shards")
-    if saved is not None and Path(saved).resolve() != Path(train_folder).resolve():
-        raise ValueError(f"{run_dir}: the run was trained on {saved}, not {train_folder}; resume with the same "
-                         f"shard folder, or start a new run (another --out).")
+def check_resume_shards(run_dir: Path, train_folder: Path, val_folder: Path | None = None) -> None:
+    """Refuse to resume a run on other shards than it started with: the training (and validation) folder
+    must be the recorded one by absolute path and by manifest digest (the message names what differs).
+
+    Raises:
+        ValueError: a run config that records no shards, another folder, or changed shards.
+    """
+    path = run_dir / "config.json"
+    saved = read_run_config(run_dir)
+    for role, flag, given, key in (("training", "SHARDS", train_folder, "train_shards"),
+                                   ("validation", "--val", val_folder, "val_shards")):
+        record = saved.get(key)
+        if key == "val_shards" and record is None and given is None:
+            continue
+        if key == "val_shards" and given is None:
+            where = record.get("path") if isinstance(record, dict) else record
+            raise ValueError(f"{run_dir}: the run validates on {where}; resume with --val {where} (its best.pt is "
+                             f"chosen on those shards), or start a new run (another --out).")
+        if record is None and key == "val_shards":
+            raise ValueError(f"{run_dir}: the run has no validation shards; resume without --val {given}, or start "
+                             f"a new run (another --out).")
+        if not (isinstance(record, dict) and isinstance(record.get("path"), str) and Path(record["path"]).is_absolute()
+                and isinstance(record.get("manifest_sha256"), str)):
+            raise ValueError(f"{path}: records its {role} shards without an absolute path and manifest digest "
+                             f"({key}: {record!r}), so resuming cannot check that {given} holds the same data; "
+                             f"start a new run (another --out), e.g. with --init-from {run_dir / 'last.pt'}.")
+        here = Path(given).resolve()
+        if Path(record["path"]) != here:
+            raise ValueError(f"{run_dir}: the run was trained on {record['path']}, not {here} ({role} shards); "
+                             f"resume with the same shard folder, or start a new run (another --out).")
+        digest = manifest_digest(Path(given))
+        if digest != record["manifest_sha256"]:
+            raise ValueError(f"{Path(given) / MANIFEST_NAME}: differs from the manifest the run started with (sha256 "
+                             f"{digest[:12]}... vs {record['manifest_sha256'][:12]}... in {path}): the {role} shards "
+                             f"were re-prepped or changed; start a new run (another --out).")
 
 
 def truncate_metrics(path: Path, step: int) -> int:
@@ -118,5 +210,5 @@ def append_metrics(path: Path, record: dict[str, Any]) -> None:
         raise
 
 
-__all__ = ["RUN_FILES", "append_metrics", "check_resume_shards", "prepare_fresh_run", "read_config_file", "read_run_config",
-           "truncate_metrics"]
+__all__ = ["LOCK_NAME", "RUN_FILES", "RunFolderLocked", "append_metrics", "check_resume_shards", "manifest_digest",
+           "prepare_fresh_run", "read_config_file", "read_run_config", "run_lock", "shard_record", "truncate_metrics"]

@@ -12,6 +12,7 @@ from torch import nn
 from lcps_model.nn.polar_grid import bev_cells
 from lcps_model.nn.config import ModelConfig
 from lcps_model.data.collate import Batch, network_input
+from lcps_model.train.finite_weights import non_finite_tensors
 from lcps_model.train.losses import LossConfig, LossTerms, panoptic_loss
 from lcps_model.nn.network import NetOutput
 from lcps_model.train.targets import bev_instance_targets, voxel_labels
@@ -67,11 +68,21 @@ class NonFiniteLoss(RuntimeError):
         self.terms = terms
 
 
+class NonFiniteWeights(RuntimeError):
+    """The optimiser step left NaN / inf weights (on this or, under DDP, another rank); ``names`` lists
+    this rank's offending parameters. The caller must not save the network."""
+
+    def __init__(self, names: list[str], terms: dict[str, float]) -> None:
+        super().__init__(f"weights are not finite after the step: {names[:3]}")
+        self.names = names
+        self.terms = terms
+
+
 def train_step(net: nn.Module, optimizer: torch.optim.Optimizer, batch: Batch, model_cfg: ModelConfig,
                loss_cfg: LossConfig, grad_clip: float | None = None,
                all_finite: Callable[[bool], bool] = lambda ok: ok) -> tuple[LossTerms, NetOutput]:
     """One optimiser step: :func:`forward_loss`, a finite-loss check, zero_grad, backward, gradient
-    clipping and ``optimizer.step()`` (the learning-rate schedule is the caller's).
+    clipping, ``optimizer.step()`` and a finite-weights check (the learning-rate schedule is the caller's).
 
     Args:
         net, batch, model_cfg, loss_cfg: as :func:`forward_loss`.
@@ -82,6 +93,8 @@ def train_step(net: nn.Module, optimizer: torch.optim.Optimizer, batch: Batch, m
 
     Raises:
         NonFiniteLoss: the loss is not finite on some rank; nothing was updated.
+        NonFiniteWeights: the update made a weight NaN / inf on some rank (e.g. ``lr`` too large);
+            the network in memory is unusable and must not be saved.
     """
     terms, out = forward_loss(net, batch, model_cfg, loss_cfg)
     if not all_finite(bool(torch.isfinite(terms.total))):
@@ -91,4 +104,7 @@ def train_step(net: nn.Module, optimizer: torch.optim.Optimizer, batch: Batch, m
     if grad_clip is not None:
         torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
     optimizer.step()
+    bad = non_finite_tensors(net.named_parameters())
+    if not all_finite(not bad):
+        raise NonFiniteWeights(bad, terms.as_dict())
     return terms, out
