@@ -303,7 +303,7 @@ def test_killed_predict_leaves_the_old_output_whole(synth, tmp_path, monkeypatch
 
     monkeypatch.setattr(export_run.NuScenesSubmission, "write", dies_on_third)
     with pytest.raises(KeyboardInterrupt):
-        export_run.export_predictions(other, base / "shards", pred, progress=False)
+        export_run.export_predictions(other, base / "shards", pred, progress=False, overwrite=True)
     assert _tree(pred) == before  # the first model's files, nothing of the second, no staging folder
     assert _eval(base, pred).exit_code == 0
 

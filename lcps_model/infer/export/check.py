@@ -2,7 +2,8 @@
 
 Refused, naming the file: a missing or damaged ``submission.json``; files of frames outside the eval
 set; a folder whose ``lcps_predict.json`` (frames + model identity, written last by ``lcps-predict``)
-lists other frames than the files present.
+lists other frames than the files present, or a file whose sha256 differs from the one it records
+(files of another model for the same frames).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from lcps_model.infer.export.commit import IDENTITY_NAME
+from schemas.verify import sha256_of
 
 
 def read_json_file(path: Path, what: str) -> Any:
@@ -26,7 +28,20 @@ def _tokens_in(folder: Path, suffix: str) -> dict[str, Path]:
     return {p.name[: -len(suffix)]: p for p in folder.glob(f"*{suffix}")} if folder.is_dir() else {}
 
 
-def _identity(path: Path, present: set[str]) -> dict | None:
+def _check_hashes(root: Path, identity: Path, data: dict, files: list[Path]) -> None:
+    """Every prediction file in ``files`` must carry the sha256 ``identity`` records for it (relative to ``root``)."""
+    recorded = data.get("files")
+    if not isinstance(recorded, dict):
+        raise ValueError(f"{identity}: records no sha256 per file ('files'), so its files cannot be tied to the "
+                         f"model it names; predict again with this version of lcps-predict.")
+    for path in files:
+        rel = path.relative_to(root).as_posix()
+        if recorded.get(rel) != sha256_of(path):
+            raise ValueError(f"{path}: differs from the file the run recorded in {identity} wrote (sha256); the "
+                             f"folder mixes files of another run or was edited: predict again into an empty --out.")
+
+
+def _identity(path: Path, present: set[str], root: Path | None = None, files: list[Path] = ()) -> dict | None:
     if not path.is_file():
         return None
     data = read_json_file(path, "the frame list and model identity written by lcps-predict")
@@ -38,6 +53,8 @@ def _identity(path: Path, present: set[str]) -> dict | None:
         raise ValueError(f"{path}: the folder's files do not match the run that wrote it ({len(extra)} file(s) not "
                          f"in its frame list, e.g. {extra[:2]}; {len(missing)} listed frame(s) without a file, e.g. "
                          f"{missing[:2]}); predict again into an empty --out.")
+    if root is not None:
+        _check_hashes(root, path, data, list(files))
     return {"checkpoint": data.get("checkpoint"), "checkpoint_sha256": data.get("checkpoint_sha256"),
             "frames": len(frames), "uses_camera": data.get("uses_camera")}
 
@@ -71,7 +88,8 @@ def check_submission_folder(predictions: Path, eval_set: str, tokens: Sequence[s
         if outside:
             raise ValueError(f"{found[outside[0]]}: a file of frame {outside[0]!r}, which is not in eval set "
                              f"{eval_set!r} ({len(outside)} such file(s)); predict the eval set's shards only.")
-    identity = _identity(predictions / eval_set / IDENTITY_NAME, set(panoptic))
+    identity = _identity(predictions / eval_set / IDENTITY_NAME, set(panoptic), predictions,
+                         [*panoptic.values(), *lidarseg.values()])
     if identity is not None and lidarseg and set(lidarseg) != set(panoptic):
         raise ValueError(f"{predictions / 'lidarseg' / eval_set}: holds files of other frames than "
                          f"{pan_dir}; predict again into an empty --out.")
@@ -98,6 +116,8 @@ def check_kitti_folder(predictions: Path, tokens: Sequence[str]) -> dict | None:
         raise ValueError(f"{predictions / 'sequences' / seq / 'predictions' / (scan + '.label')}: not written by the "
                          f"run recorded in {path} ({len(stale)} evaluated scan(s) are not in its frame list); "
                          f"predict these sequences again.")
+    labels = [predictions / "sequences" / t.split("_")[0] / "predictions" / f"{t.split('_')[1]}.label" for t in tokens]
+    _check_hashes(predictions, path, data, [p for p in labels if p.is_file()])
     return {"checkpoint": data.get("checkpoint"), "checkpoint_sha256": data.get("checkpoint_sha256"),
             "frames": len(frames), "uses_camera": data.get("uses_camera")}
 

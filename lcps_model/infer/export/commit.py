@@ -14,7 +14,7 @@ import os
 import re
 import shutil
 from pathlib import Path
-from typing import Sequence
+from typing import Iterable, Sequence
 
 from schemas.atomic import process_alive
 
@@ -51,16 +51,29 @@ def staging_dir(out: Path) -> Path:
     return stage
 
 
-def commit(stage: Path, out: Path, parts: Sequence[str], marker: str) -> None:
+def commit(stage: Path, out: Path, parts: Sequence[str], marker: str, remove: Iterable[str] = ()) -> None:
     """Move ``stage/<part>`` over ``out/<part>`` for every part, then ``stage/<marker>`` last.
 
     Args:
         stage: the staging folder (removed at the end).
         out: the output root.
-        parts: relative folders (or files) to replace, e.g. "panoptic/val".
+        parts: relative folders (or files) to replace, e.g. "panoptic/val"; the caller has checked that
+            whatever is there is an earlier lcps-predict output (``ownership.check_prediction_out``).
         marker: relative path of the file that makes the output valid, e.g. "val/submission.json".
+        remove: files of the earlier output being replaced (relative paths) that no new part covers:
+            deleted before the marker goes in, so no file of the old run stays beside the new one.
     """
     (out / marker).unlink(missing_ok=True)  # first: while parts are swapped, the old output is not valid-looking
+    covered = [*parts, marker]
+    for rel in sorted(remove):
+        if any(rel == p or rel.startswith(f"{p}/") for p in covered):
+            continue
+        path = out / rel
+        path.unlink(missing_ok=True)
+        for parent in path.parents:  # folders the old output leaves empty
+            if parent == out or not parent.is_dir() or any(parent.iterdir()):
+                break
+            parent.rmdir()
     for rel in [*parts, marker]:
         src, dst = stage / rel, out / rel
         if not src.exists():

@@ -14,10 +14,12 @@ import torch
 
 from lcps_model.infer.export.commit import IDENTITY_NAME, check_eval_set_name, commit, staging_dir
 from lcps_model.infer.export.nuscenes import NuScenesSubmission
-from lcps_model.infer.export.semantickitti import KittiSubmission
+from lcps_model.infer.export.ownership import check_prediction_out
+from lcps_model.infer.export.semantickitti import KittiSubmission, split_token
 from lcps_model.infer.predictor import Predictor
 from lcps_model.infer.render import BevView, render_frame
 from schemas.atomic import write_text_atomic
+from schemas.names import check_nuscenes_token
 from schemas.reader import ShardReader
 from schemas.verify import sha256_of
 
@@ -71,7 +73,7 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
                        fmt: str | None = None, eval_set: str | None = None, batch_size: int = 1,
                        device: torch.device | str = "cpu", render: int = 0, workers: int = 0,
                        view: BevView = BevView(), meta_task: str | None = "segmentation",
-                       progress: bool = True, rrd: int = 0) -> ExportSummary:
+                       progress: bool = True, rrd: int = 0, overwrite: bool = False) -> ExportSummary:
     """Predict every frame of ``shards`` with ``checkpoint`` and write the benchmark files.
 
     Args:
@@ -81,7 +83,9 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
             place only when every frame is written (lcps_model.infer.export.commit): the eval set's folders
             (SemanticKITTI: the predicted sequences' folders) are replaced as a whole, the marker file
             (``<eval_set>/submission.json`` / ``lcps_predict.json``) last; ``lcps_predict.json`` records
-            the frames and the checkpoint (path, sha256).
+            the frames, the checkpoint (path, sha256) and every file written with its sha256. ``out`` must
+            not be an input folder nor hold files lcps-predict did not write
+            (lcps_model.infer.export.ownership).
         fmt: "nuscenes" or "semantickitti"; default the manifest's dataset.
         eval_set: nuScenes eval set folder name; default the manifest's split.
         batch_size, workers: loader settings (the files do not depend on them).
@@ -93,11 +97,14 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
         progress: tqdm bar.
         rrd: write a Rerun recording of the first ``rrd`` frames to ``out/predictions.rrd``
             (``lcps_model.infer.rerun_predictions``; needs the ``viewer`` extra).
+        overwrite: replace an earlier lcps-predict output of the same eval set (SemanticKITTI: the earlier
+            output) in ``out``; only that output's files are replaced or removed.
 
     Raises:
         MissingExtraError: ``rrd`` > 0 without rerun-sdk installed (checked before predicting).
         ValueError: unknown or mismatching format, no eval set, classes that differ from the
-            checkpoint's, a frame whose prediction cannot be written.
+            checkpoint's, a frame whose prediction cannot be written, a token that cannot name a
+            benchmark file, an ``out`` that may not be written (before anything is written).
         FileNotFoundError / OSError: missing checkpoint or shards, unwritable output.
     """
     if rrd > 0:
@@ -122,29 +129,34 @@ def export_predictions(checkpoint: str | os.PathLike, shards: str | os.PathLike,
             raise ValueError(f"{shards}: the shards were prepped from an explicit scene list (no split in the manifest); "
                              f"pass --eval-set NAME (e.g. val, test, mini_val).")
         check_eval_set_name(eval_set)
+        for token in dataset.tokens:  # they name the benchmark files
+            check_nuscenes_token(token, f"{shards} (frames table)")
+        identity_rel = f"{eval_set}/{IDENTITY_NAME}"
+        parts = [f"panoptic/{eval_set}", f"lidarseg/{eval_set}", identity_rel]
+        marker = f"{eval_set}/submission.json"
     else:
         eval_set = None
+        identity_rel = marker = IDENTITY_NAME
+        parts = sorted({f"sequences/{split_token(t)[0]}/predictions" for t in dataset.tokens})
+    if render > 0:
+        parts.append("render")
+    if rrd > 0:
+        parts.append("predictions.rrd")
+    earlier = check_prediction_out(out, identity_rel, overwrite)
+    in_the_way = [p for p in [*parts, marker] if (out / p).exists()]
+    if in_the_way and not overwrite:  # another eval set's render/ or recording, say
+        raise ValueError(f"--out {out}: {out / in_the_way[0]} holds an earlier lcps-predict output; pass "
+                         f"--overwrite to replace it, or choose another folder.")
     stage = staging_dir(out)
     try:
         summary = _predict_into(stage, model, dataset, fmt, eval_set, batch_size, device, render, workers, view,
                                 meta_task, progress, shards, rrd)
-        tokens = summary.tokens
+        files = {p.relative_to(stage).as_posix(): sha256_of(p) for p in sorted(stage.rglob("*")) if p.is_file()}
         identity = {"format": fmt, "eval_set": eval_set, "checkpoint": str(Path(checkpoint).resolve()),
                     "checkpoint_sha256": sha256_of(Path(checkpoint)), "shards": str(Path(shards).resolve()),
-                    "uses_camera": model.uses_camera, "frames": tokens}
-        if fmt == "nuscenes":
-            write_text_atomic(stage / eval_set / IDENTITY_NAME, json.dumps(identity, indent=2) + "\n")
-            parts = [f"panoptic/{eval_set}", f"lidarseg/{eval_set}", f"{eval_set}/{IDENTITY_NAME}"]
-            marker = f"{eval_set}/submission.json"
-        else:
-            write_text_atomic(stage / IDENTITY_NAME, json.dumps(identity, indent=2) + "\n")
-            parts = sorted({f"sequences/{t.split('_')[0]}/predictions" for t in tokens})
-            marker = IDENTITY_NAME
-        if summary.pictures:
-            parts.append("render")
-        if summary.recording is not None:
-            parts.append(summary.recording.name)
-        commit(stage, out, parts, marker)
+                    "uses_camera": model.uses_camera, "frames": summary.tokens, "files": files}
+        write_text_atomic(stage / identity_rel, json.dumps(identity, indent=2) + "\n")
+        commit(stage, out, parts, marker, remove=earlier)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
