@@ -83,9 +83,9 @@ def train_command(args: argparse.Namespace, preset: str, run_dir: Path, steps: i
 
 
 def eval_command(args: argparse.Namespace, run_dir: Path) -> list[str]:
-    """The ``lcps-eval shards`` command of one trained model (metrics into RUN/held_out.json)."""
+    """The ``lcps-eval shards`` command of one trained model (metrics into RUN/held_out.json, replaced on a re-run)."""
     return ["lcps-eval", "shards", str(run_dir / "last.pt"), str(args.work / "shards_held_out"),
-            "--threads", str(args.threads), "--out", str(run_dir / "held_out.json"), "--no-progress"]
+            "--threads", str(args.threads), "--out", str(run_dir / "held_out.json"), "--overwrite", "--no-progress"]
 
 
 def protocol_runs(args: argparse.Namespace) -> tuple[list[tuple[Path, int, list[str]]], dict[str, Path]]:

@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     ckpt = write_untrained_checkpoint(work / "untrained.pt", read_manifest(shards).classes)
     runner = CliRunner()
     result = runner.invoke(predict_app, [str(ckpt), str(shards), "--out", str(pred), "--device", "cpu",
-                                         "--no-progress", "--no-meta-task"])
+                                         "--no-progress", "--no-meta-task", "--overwrite"])
     if result.exit_code:
         print(result.output)
         return 1

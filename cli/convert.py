@@ -12,6 +12,9 @@ from pathlib import Path
 
 import typer
 
+from cli.errors import user_errors
+from cli.outputs import check_output_file
+
 app = typer.Typer(add_completion=False, help="Convert checkpoints into this toolkit's format.")
 
 
@@ -26,17 +29,15 @@ def official(
                                       "nusc_79.8.pt; a raw state dict or one under 'state_dict' / 'model'."),
     dataset: str = typer.Option(..., "--dataset", help="nuscenes | semantickitti (the checkpoint's dataset)."),
     out: Path = typer.Option(..., "--out", help="converted checkpoint to write (for lcps-eval, lcps-predict, "
-                             "lcps-train --init-from)."),
+                             "lcps-train --init-from); never the input."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file."),
 ) -> None:
     """Map every tensor of a released LCPS checkpoint onto the official-compatible preset and save it."""
-    from lcps_model.convert.official_checkpoint import convert_official_checkpoint
+    with user_errors("lcps-convert"):
+        from lcps_model.convert.official_checkpoint import convert_official_checkpoint
 
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
+        check_output_file(out, [checkpoint], overwrite)
         report = convert_official_checkpoint(checkpoint, dataset, out)
-    except (ValueError, OSError) as exc:
-        typer.echo(f"lcps-convert: error: {exc}", err=True)
-        raise typer.Exit(code=1)
     typer.echo(report.summary(), err=True)
     typer.echo(f"wrote {out} (preset {dataset}-official)")
 

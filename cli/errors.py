@@ -32,8 +32,24 @@ def _free_space(path: str | None) -> str:
     return f"{free / 2**20:.1f} MiB"
 
 
+def _file_in_the_way(path: str) -> Path | None:
+    """The nearest of ``path`` and its parents that exists but is not a folder (None if there is none)."""
+    p = Path(path)
+    for candidate in (p, *p.parents):
+        if candidate.exists() or candidate.is_symlink():
+            return None if candidate.is_dir() else candidate
+    return None
+
+
 def describe(exc: BaseException) -> str:
-    """The one-line message of ``exc``: ENOSPC names the path and free space; others keep their text."""
+    """The one-line message of ``exc``: ENOSPC names the path and free space; a folder that cannot be made
+    because a file is in the way names that file; others keep their text."""
+    if isinstance(exc, OSError) and exc.errno in (errno.EEXIST, errno.ENOTDIR) and exc.filename:
+        blocker = _file_in_the_way(str(exc.filename))
+        if blocker is not None:
+            inside = "" if str(blocker) == str(exc.filename) else f" (needed for {exc.filename})"
+            return (f"{blocker}: is a file, where a folder is needed{inside}; move or remove that file, or choose "
+                    f"another output path.")
     if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:
         where = exc.filename or getattr(exc, "lcps_path", None)
         need = getattr(exc, "lcps_needed", None)

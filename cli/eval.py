@@ -16,7 +16,8 @@ from typing import Optional
 import typer
 
 from cli.errors import user_errors
-from cli.threads import THREADS_HELP, apply_threads, resolve_threads
+from cli.outputs import check_output_file
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads, resolve_workers
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Evaluate panoptic predictions (PQ, SQ, RQ, mIoU).")
 
@@ -44,12 +45,13 @@ def _report(result, out: Optional[Path], evaluated: dict, lidarseg: Optional[dic
 def shards(
     checkpoint: Path = typer.Argument(..., help="checkpoint written by lcps-train (last.pt / best.pt)."),
     folder: Path = typer.Argument(..., help="labelled shard folder to evaluate on."),
-    out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here."),
+    out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here (never over an input)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file."),
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
-    batch_size: int = typer.Option(2, "--batch-size", min=1, help="frames per forward pass."),
+    batch_size: int = typer.Option(2, "--batch-size", min=1, max=4096, help="frames per forward pass."),
     workers: int = typer.Option(0, min=0, help="DataLoader workers."),
     threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
-    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="evaluate the first N frames only."),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, max=2**31 - 1, help="evaluate the first N frames only."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
     """Run a checkpoint over a shard folder, post-process, and print the per-class PQ table."""
@@ -58,7 +60,10 @@ def shards(
     from lcps_model.train.distributed import resolve_device
 
     with user_errors("lcps-eval"):
-        apply_threads(resolve_threads(threads, workers))
+        if out is not None:
+            check_output_file(out, [checkpoint, folder], overwrite)
+        workers = resolve_workers(workers, "lcps-eval")
+        apply_threads(resolve_threads(threads, workers, "lcps-eval"))
         dev = resolve_device(device)
         predictor = Predictor.from_checkpoint(checkpoint, dev)
         dataset = predictor.open_dataset(folder)
@@ -75,8 +80,9 @@ def nuscenes(
     eval_set: str = typer.Option(..., "--eval-set", help="official split whose scenes are evaluated, e.g. val."),
     predictions: Path = typer.Option(..., help="submission folder: panoptic/<eval_set>/<lidar_token>_panoptic.npz "
                                      "(and lidarseg/<eval_set>/<lidar_token>_lidarseg.bin, scored when present)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here."),
-    min_points: int = typer.Option(15, "--min-points", min=0, help="segments below this size are not FP / FN."),
+    out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here (never over an input)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file."),
+    min_points: int = typer.Option(15, "--min-points", min=0, max=2**31 - 1, help="segments below this size are not FP / FN."),
     allow_partial_split: bool = typer.Option(False, "--allow-partial-split",
                                              help="score an eval set whose scenes are not all in this version (recorded)."),
     threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
@@ -99,7 +105,9 @@ def nuscenes(
     from schemas.classes import nuscenes_class_info
 
     with user_errors("lcps-eval"):
-        apply_threads(resolve_threads(threads), torch=False)
+        if out is not None:
+            check_output_file(out, [root, predictions], overwrite)
+        apply_threads(resolve_threads(threads, prog="lcps-eval"), torch=False)
         check_eval_set_name(eval_set)
         reader = NuScenesReader(root, version)
         if not reader.has_panoptic:
@@ -139,8 +147,9 @@ def semantickitti(
     root: Path = typer.Option(..., help="SemanticKITTI root (holds sequences/XX/velodyne and labels)."),
     sequences: list[str] = typer.Option(["08"], help="sequences to evaluate (repeat or comma-separate); default 08 (val)."),
     predictions: Path = typer.Option(..., help="prediction root: sequences/XX/predictions/NNNNNN.label (uint32)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here."),
-    min_points: int = typer.Option(50, "--min-points", min=0, help="segments below this size are not FP / FN."),
+    out: Optional[Path] = typer.Option(None, "--out", help="write metrics.json here (never over an input)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file."),
+    min_points: int = typer.Option(50, "--min-points", min=0, max=2**31 - 1, help="segments below this size are not FP / FN."),
     threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
 ) -> None:
@@ -154,7 +163,9 @@ def semantickitti(
     from schemas.classes import semantickitti_vocabulary
 
     with user_errors("lcps-eval"):
-        apply_threads(resolve_threads(threads), torch=False)
+        if out is not None:
+            check_output_file(out, [root, predictions], overwrite)
+        apply_threads(resolve_threads(threads, prog="lcps-eval"), torch=False)
         reader = SemanticKittiReader(root)
         names = [sequence_name(s) for v in sequences for s in v.split(",") if s.strip()]
         refs = reader.keyframes(reader.select_scenes(scenes=names))

@@ -16,7 +16,7 @@ from typing import Optional
 import typer
 
 from cli.errors import user_errors
-from cli.threads import THREADS_HELP, apply_threads, resolve_threads
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads, resolve_workers
 
 app = typer.Typer(add_completion=False, help="Predict shards with a checkpoint; write nuScenes / SemanticKITTI files.")
 
@@ -28,13 +28,15 @@ def predict(
     out: Path = typer.Option(..., "--out", help="output root of the submission files."),
     fmt: Optional[str] = typer.Option(None, "--format", help="nuscenes | semantickitti; default the shards' dataset."),
     eval_set: Optional[str] = typer.Option(None, "--eval-set", help="nuScenes eval set folder (val, test, mini_val); default the shards' split."),
-    batch_size: int = typer.Option(1, "--batch-size", min=1, help="frames per forward pass (files do not depend on it)."),
+    batch_size: int = typer.Option(1, "--batch-size", min=1, max=4096, help="frames per forward pass (files do not depend on it)."),
     device: str = typer.Option("auto", help="auto | cpu | cuda | cuda:N."),
     workers: int = typer.Option(0, min=0, help="DataLoader workers."),
     threads: Optional[int] = typer.Option(None, "--threads", help=THREADS_HELP),
-    render: int = typer.Option(0, "--render", min=0, help="also write BEV and camera PNGs of the first N frames into OUT/render."),
-    rrd: int = typer.Option(0, "--rrd", min=0, help="also write a Rerun recording of the first N frames to OUT/predictions.rrd "
+    render: int = typer.Option(0, "--render", min=0, max=2**31 - 1, help="also write BEV and camera PNGs of the first N frames into OUT/render."),
+    rrd: int = typer.Option(0, "--rrd", min=0, max=2**31 - 1, help="also write a Rerun recording of the first N frames to OUT/predictions.rrd "
                             "(predicted vs true panoptic labels, cameras, images; needs the viewer extra)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier lcps-predict output of the same "
+                                   "eval set in --out (only its own files; never files it did not write)."),
     meta_task: bool = typer.Option(True, "--meta-task/--no-meta-task",
                                    help="nuScenes submission.json carries meta.task (panoptic); --no-meta-task for a lidarseg upload."),
     progress: bool = typer.Option(True, help="progress bar on stderr."),
@@ -44,12 +46,13 @@ def predict(
     from lcps_model.train.distributed import resolve_device
 
     with user_errors("lcps-predict"):
-        apply_threads(resolve_threads(threads, workers))
+        workers = resolve_workers(workers, "lcps-predict")
+        apply_threads(resolve_threads(threads, workers, "lcps-predict"))
         _check_scenes_in_eval_set(shards, eval_set)
         summary = export_predictions(checkpoint, shards, out, fmt=fmt, eval_set=eval_set, batch_size=batch_size,
                                      device=resolve_device(device), render=render, workers=workers,
                                      meta_task="segmentation" if meta_task else None, progress=progress,
-                                     rrd=rrd)
+                                     rrd=rrd, overwrite=overwrite)
     typer.echo(summary.format_text(), err=True)
     typer.echo(str(summary.out))
 

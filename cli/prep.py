@@ -13,7 +13,7 @@ from typing import Optional
 import typer
 
 from cli.errors import user_errors
-from cli.threads import THREADS_HELP, apply_threads, resolve_threads
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads, resolve_workers
 from lcps_prep.config import DATASET_DEFAULTS, PREP_DEFAULTS
 
 # Defaults live in lcps_prep.config only; the options pass on what the user gave.
@@ -51,7 +51,8 @@ def nuscenes(
 
     with user_errors("lcps-prep"):
         # Before the imports below start numpy: its BLAS pool is sized at its import.
-        threads = apply_threads(resolve_threads(threads, workers - 1), torch=False, numpy_blas=1)
+        workers = resolve_workers(workers, "lcps-prep", minimum=1)
+        threads = apply_threads(resolve_threads(threads, workers - 1, "lcps-prep"), torch=False, numpy_blas=1)
         from lcps_prep.prep import run_prep
         from lcps_prep.prep_manifest import format_summary
 
@@ -103,7 +104,8 @@ def semantickitti(
 
     with user_errors("lcps-prep"):
         # Before the imports below start numpy: its BLAS pool is sized at its import.
-        threads = apply_threads(resolve_threads(threads, workers - 1), torch=False, numpy_blas=1)
+        workers = resolve_workers(workers, "lcps-prep", minimum=1)
+        threads = apply_threads(resolve_threads(threads, workers - 1, "lcps-prep"), torch=False, numpy_blas=1)
         from lcps_prep.prep import run_prep
         from lcps_prep.prep_manifest import format_summary
 
@@ -189,7 +191,7 @@ def synth(
     from lcps_prep import synth as synth_lib
 
     with user_errors("lcps-prep"):
-        apply_threads(resolve_threads(threads), torch=False)
+        apply_threads(resolve_threads(threads, prog="lcps-prep"), torch=False)
         if dataset == "nuscenes":
             cfg = synth_lib.SynthConfig.preset(preset)
             names = {"scenes": scenes, "keyframes_per_scene": keyframes}

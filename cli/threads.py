@@ -112,17 +112,41 @@ def default_threads(workers: int = 0, cpus: int | None = None, busy: int | None 
     return max(1, min(cpus, cpus - busy - max(0, workers)))
 
 
-def resolve_threads(requested: int | None, workers: int = 0) -> int:
-    """``requested`` when given (must be >= 1), else ``default_threads(workers)``.
+def _capped(flag: str, requested: int, prog: str) -> int:
+    """``requested``, or the usable CPUs with a note on stderr when it asks for more: threads or processes
+    beyond the CPUs only wait for each other (thousands of them exhaust the machine)."""
+    cpus = usable_cpus()
+    if requested <= cpus:
+        return requested
+    print(f"{prog}: note: {flag} {requested} is more than the {cpus} CPU(s) this process may use; using {cpus}.",
+          file=sys.stderr)
+    return cpus
+
+
+def resolve_threads(requested: int | None, workers: int = 0, prog: str = "lcps") -> int:
+    """``requested`` when given (must be >= 1; capped to ``usable_cpus()`` with a note on stderr), else
+    ``default_threads(workers)`` (also at most the usable CPUs).
 
     Raises:
         ValueError: requested < 1.
     """
     if requested is None:
-        return default_threads(workers)
+        return min(default_threads(workers), usable_cpus())
     if requested < 1:
         raise ValueError(f"--threads {requested}: expected a positive number of threads.")
-    return requested
+    return _capped("--threads", requested, prog)
+
+
+def resolve_workers(requested: int, prog: str = "lcps", minimum: int = 0) -> int:
+    """Worker processes: ``requested`` (at least ``minimum``), capped to ``usable_cpus()`` with a note on
+    stderr (results never depend on the worker count).
+
+    Raises:
+        ValueError: requested < minimum.
+    """
+    if requested < minimum:
+        raise ValueError(f"--workers {requested}: expected at least {minimum}.")
+    return _capped("--workers", requested, prog) if requested > 0 else requested
 
 
 def apply_threads(threads: int, torch: bool = True, numpy_blas: int | None = None) -> int:
@@ -160,4 +184,5 @@ def apply_threads(threads: int, torch: bool = True, numpy_blas: int | None = Non
     return threads
 
 
-__all__ = ["THREADS_HELP", "usable_cpus", "running_own", "running_others", "busy_cpus", "default_threads", "resolve_threads", "apply_threads"]
+__all__ = ["THREADS_HELP", "usable_cpus", "running_own", "running_others", "busy_cpus", "default_threads", "resolve_threads",
+           "resolve_workers", "apply_threads"]

@@ -25,7 +25,7 @@ from typing import Optional
 import typer
 
 from cli.errors import user_errors
-from cli.threads import THREADS_HELP, apply_threads, resolve_threads
+from cli.threads import THREADS_HELP, apply_threads, resolve_threads, resolve_workers
 
 app = typer.Typer(add_completion=False, help="Train LCPS (LiDAR-camera panoptic segmentation) on shard folders.")
 
@@ -74,7 +74,7 @@ def train(
     resume: bool = typer.Option(False, "--resume", help="continue the run in --out from its last.pt."),
     overwrite: bool = typer.Option(False, "--overwrite", help="a fresh run may replace an earlier run's files in --out."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="config override key=value (repeatable), e.g. augment.flip_x_prob=0."),
-    stop_after: Optional[int] = typer.Option(None, "--stop-after", min=1, help="stop (resumably) after this many total steps."),
+    stop_after: Optional[int] = typer.Option(None, "--stop-after", min=1, max=2**31 - 1, help="stop (resumably) after this many total steps."),
     progress: bool = typer.Option(True, help="tqdm progress bars (rank 0)."),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="also write TensorBoard event files of every "
                                      "metrics.jsonl record into OUT/tensorboard (needs the tensorboard extra)."),
@@ -105,7 +105,9 @@ def train(
                                image_weights=image_weights, init_from=init_from, loss=loss, overrides=list(set_ or []))
         if workers is not None:
             cfg = dataclasses.replace(cfg, workers=workers)
-        apply_threads(resolve_threads(threads, cfg.workers))
+        if cfg.workers > 0:
+            cfg = dataclasses.replace(cfg, workers=resolve_workers(cfg.workers, "lcps-train"))
+        apply_threads(resolve_threads(threads, cfg.workers, "lcps-train"))
         result = run_training(cfg, shards, out, val_folder=val, resume=resume, device=device,
                               stop_after_steps=stop_after, progress=progress, overwrite=overwrite,
                               tensorboard=tensorboard)

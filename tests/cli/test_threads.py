@@ -39,8 +39,22 @@ def test_omp_num_threads_wins_over_the_estimate(monkeypatch: pytest.MonkeyPatch)
     assert default_threads(0, cpus=16, busy=0) == 3
 
 
-def test_explicit_threads_and_bad_values() -> None:
-    assert resolve_threads(5, workers=100) == 5
+def test_explicit_threads_and_bad_values(capsys) -> None:
+    from cli.threads import usable_cpus
+
+    assert resolve_threads(1, workers=100) == 1
+    assert resolve_threads(10_000, prog="lcps-x") == usable_cpus()  # capped, with a note
+    assert f"lcps-x: note: --threads 10000 is more than the {usable_cpus()} CPU(s)" in capsys.readouterr().err
+
+
+def test_worker_counts_are_capped_to_the_usable_cpus(capsys) -> None:
+    from cli.threads import resolve_workers, usable_cpus
+
+    assert resolve_workers(0) == 0 and resolve_workers(1) == 1
+    assert resolve_workers(1000, prog="lcps-y") == usable_cpus()
+    assert f"lcps-y: note: --workers 1000 is more than the {usable_cpus()} CPU(s)" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="--workers 0: expected at least 1"):
+        resolve_workers(0, minimum=1)
     assert resolve_threads(None) >= 1
     with pytest.raises(ValueError, match="--threads 0"):
         resolve_threads(0)
