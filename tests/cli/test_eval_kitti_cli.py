@@ -112,3 +112,21 @@ def test_eval_needs_labelled_sequences(kitti, tmp_path):
     result = runner.invoke(eval_app, ["semantickitti", "--root", str(tmp_path), "--predictions", str(out),
                                       "--no-progress"])
     assert result.exit_code == 1 and "no 'sequences/' folder" in result.output
+
+
+def test_eval_refuses_a_label_file_of_another_model(kitti, tmp_path):
+    import shutil
+
+    base, ckpt, out = kitti
+    other = write_untrained_checkpoint(tmp_path / "other.pt", semantickitti_class_info(), seed=9)
+    theirs = tmp_path / "theirs"
+    result = runner.invoke(predict_app, [str(other), str(base / "shards"), "--out", str(theirs), "--device", "cpu",
+                                         "--no-progress"])
+    assert result.exit_code == 0, result.output
+    mine = tmp_path / "mine"
+    shutil.copytree(out, mine)
+    victim = mine / "sequences" / "08" / "predictions" / "000001.label"
+    shutil.copy(theirs / "sequences" / "08" / "predictions" / "000001.label", victim)
+    result = _eval(base, mine)
+    assert result.exit_code == 1 and str(victim) in result.output and "differs from the file" in result.output
+    assert "Traceback" not in result.output
