@@ -2,8 +2,8 @@
 
 A file given as ``--out`` must not be one of the command's inputs, nor an existing file inside an
 input folder (a dataset root, a shard or prediction folder), whatever ``--overwrite`` says; an
-existing file that is no input is replaced only with ``--overwrite`` (docs/design.md, Untrusted
-files and outputs).
+existing file that is no input is replaced only with ``--overwrite``
+(docs/design.md, Untrusted files and outputs).
 """
 
 from __future__ import annotations
