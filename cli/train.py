@@ -12,11 +12,14 @@ Examples::
     lcps-train shards/train --preset tiny-full --set model.grid.shape=[120,90,16] --set model.pvp_heads=4
     torchrun --nproc_per_node 4 -m cli.train shards/train --val shards/val --out runs/ddp --set sync_bn=true
     lcps-train shards/train --val shards/val --out runs/a --tensorboard   # + runs/a/tensorboard (tensorboard --logdir)
+    lcps-train shards/train --precision bf16 --checkpoint-activations all --accumulate 4   # one GPU, batch 8
+    lcps-train shards/train --preset nuscenes-full --print-config     # the resolved run config as JSON, nothing run
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 from pathlib import Path
@@ -75,7 +78,16 @@ def train(
     overwrite: bool = typer.Option(False, "--overwrite", help="a fresh run may replace an earlier run's files in --out."),
     set_: Optional[list[str]] = typer.Option(None, "--set", help="config override key=value (repeatable), e.g. augment.flip_x_prob=0."),
     stop_after: Optional[int] = typer.Option(None, "--stop-after", min=1, help="stop (resumably) after this many total steps."),
-    progress: bool = typer.Option(True, help="tqdm progress bars (rank 0)."),
+    progress: bool = typer.Option(True, help="tqdm progress bars (rank 0, on a terminal); --no-progress (or a "
+                                  "stderr that is not a terminal) prints a text line every log_every steps."),
+    precision: Optional[str] = typer.Option(None, "--precision", help="fp32 | bf16 (autocast, CPU and CUDA) | fp16 "
+                                            "(autocast + loss scaling, CUDA only); weights stay float32."),
+    checkpoint_activations: Optional[str] = typer.Option(
+        None, "--checkpoint-activations", help="none | trunk (recompute the Cylinder3D blocks in backward) | all "
+        "(also the instance decoders and the BEV U-Net): less memory, same gradients."),
+    accumulate: Optional[int] = typer.Option(None, "--accumulate", min=1, help="micro-batches per optimiser step "
+                                             "(effective batch = batch size x accumulate x GPUs)."),
+    print_config: bool = typer.Option(False, "--print-config", help="print the resolved run config as JSON and exit."),
     tensorboard: bool = typer.Option(False, "--tensorboard", help="also write TensorBoard event files of every "
                                      "metrics.jsonl record into OUT/tensorboard (needs the tensorboard extra)."),
 ) -> None:
@@ -86,7 +98,8 @@ def train(
         flags = {"--preset": preset, "--config": config, "--epochs": epochs, "--max-steps": max_steps,
                  "--batch-size": batch_size, "--lr": lr, "--seed": seed, "--set": set_, "--fusion": fusion,
                  "--sara/--no-sara": sara, "--fog/--no-fog": fog, "--image-weights": image_weights,
-                 "--init-from": init_from, "--loss": loss}
+                 "--init-from": init_from, "--loss": loss, "--precision": precision,
+                 "--checkpoint-activations": checkpoint_activations, "--accumulate": accumulate}
         given = [name for name, value in flags.items() if value is not None and value != []]
         if resume:
             if out is None:
@@ -102,9 +115,15 @@ def train(
                 out = new_run_dir(Path("runs"))
             cfg = build_config(shards, preset=preset, config=config, epochs=epochs, max_steps=max_steps,
                                batch_size=batch_size, lr=lr, seed=seed, fusion=fusion, sara=sara, fog=fog,
-                               image_weights=image_weights, init_from=init_from, loss=loss, overrides=list(set_ or []))
+                               image_weights=image_weights, init_from=init_from, loss=loss, overrides=list(set_ or []),
+                               precision=precision, checkpoint_activations=checkpoint_activations,
+                               accumulate=accumulate)
         if workers is not None:
             cfg = dataclasses.replace(cfg, workers=workers)
+        if print_config:
+            typer.echo(json.dumps({"train": cfg.to_dict(), "train_shards": str(shards),
+                                   "val_shards": None if val is None else str(val)}, indent=2, sort_keys=True))
+            return
         apply_threads(resolve_threads(threads, cfg.workers))
         result = run_training(cfg, shards, out, val_folder=val, resume=resume, device=device,
                               stop_after_steps=stop_after, progress=progress, overwrite=overwrite,
@@ -127,7 +146,9 @@ def build_config(shards: Path, *, preset: Optional[str] = None, config: Optional
                  epochs: Optional[int] = None, max_steps: Optional[int] = None, batch_size: Optional[int] = None,
                  lr: Optional[float] = None, seed: Optional[int] = None, fusion: Optional[str] = None,
                  sara: Optional[bool] = None, fog: Optional[bool] = None, image_weights: Optional[Path] = None,
-                 init_from: Optional[Path] = None, loss: Optional[str] = None, overrides: tuple | list = ()):
+                 init_from: Optional[Path] = None, loss: Optional[str] = None, overrides: tuple | list = (),
+                 precision: Optional[str] = None, checkpoint_activations: Optional[str] = None,
+                 accumulate: Optional[int] = None):
     """The run config of a fresh ``lcps-train``: a saved config (``config``) or a run preset (``preset``,
     default from the manifest's dataset) with the dataset facts of the manifest, then the options,
     then the ``key=value`` overrides; checked against the manifest (a conflict is an error).
@@ -154,9 +175,10 @@ def build_config(shards: Path, *, preset: Optional[str] = None, config: Optional
         if name is None:
             raise ValueError(f"{shards}: unknown dataset {manifest.dataset!r} in the manifest; pass --preset.")
         cfg = with_dataset(run_preset(name), manifest.classes)
-    switches = {"fusion": fusion, "sara": sara, "use_fog": fog}
+    switches = {"fusion": fusion, "sara": sara, "use_fog": fog, "checkpoint_activations": checkpoint_activations}
     model = dataclasses.replace(cfg.model, **{k: v for k, v in switches.items() if v is not None})
     options = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr": lr, "seed": seed,
+               "precision": precision, "accumulate": accumulate,
                "image_weights": None if image_weights is None else str(image_weights),
                "init_from": None if init_from is None else str(init_from)}
     cfg = dataclasses.replace(cfg, model=model, **{k: v for k, v in options.items() if v is not None})

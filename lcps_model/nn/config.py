@@ -145,6 +145,9 @@ class ModelConfig:
             runs once per scan, so each scan is normalised by its own statistics and the running
             statistics are updated once per scan) or "batch" (over every point of the batch).
             Eval uses the running statistics either way.
+        checkpoint_activations: "none", "trunk" (recompute the Cylinder3D blocks in backward) or
+            "all" (also the three instance decoders and the BEV U-Net); training memory only, the
+            gradients and the weights are those of "none" (``lcps_model.nn.checkpointing``).
         pvp_layer_scale: None (paper: ``theta = Att + theta_p``) or the initial value of a learnt
             per-channel scale on PVP's attention term (LayerScale, ``theta = gamma * Att +
             theta_p``); a small value starts the fused model close to the LiDAR-only one, so
@@ -177,6 +180,7 @@ class ModelConfig:
     compat: str = "lcps"
     pvp_attn_dropout: float = 0.1
     point_bn: Literal["scan", "batch"] = "scan"
+    checkpoint_activations: Literal["none", "trunk", "all"] = "none"
 
     def __post_init__(self) -> None:
         for name in ("thing_classes", "point_mlp", "backbone_channels", "bev_unet_channels"):
@@ -228,6 +232,9 @@ class ModelConfig:
                f"ModelConfig.pvp_attn_dropout must lie in [0, 1); got {self.pvp_attn_dropout!r}")
         _check(self.point_bn in ("scan", "batch"),
                f"ModelConfig.point_bn must be 'scan' or 'batch'; got {self.point_bn!r}")
+        _check(self.checkpoint_activations in ("none", "trunk", "all"),
+               f"ModelConfig.checkpoint_activations must be 'none', 'trunk' or 'all'; got "
+               f"{self.checkpoint_activations!r}")
         _check(self.pvp_layer_scale is None or self.pvp_layer_scale > 0.0,
                f"ModelConfig.pvp_layer_scale must be None or > 0; got {self.pvp_layer_scale!r}")
 

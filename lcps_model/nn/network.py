@@ -29,6 +29,7 @@ from torch import Tensor, nn
 from lcps_model.nn.backbone import Cylinder3D, TrunkFeatures
 from lcps_model.nn.inputs import CameraPointBatch, PointBatch
 from lcps_model.nn.bev_unet import BevUNet
+from lcps_model.nn.checkpointing import checkpoint_active, checkpoint_dense, checkpoint_sparse
 from lcps_model.nn.config import ModelConfig
 from lcps_model.nn.fusion.lcps_fusion import LCPSFusion, PairFeatures
 from lcps_model.nn.heads import BevConvHead, InstanceDecoder, SemanticHead, bev_dense, column_max_pool
@@ -100,7 +101,8 @@ class LCPSNet(nn.Module):
         slope = cfg.compress_negative_slope
         act = nn.ReLU() if slope == 0.0 else nn.LeakyReLU(slope)
         self.compress = nn.Sequential(nn.Linear(cfg.voxel_feature_dim, cfg.backbone_in_dim), act)
-        self.backbone = Cylinder3D(cfg.backbone_in_dim, cfg.backbone_channels, cfg.grid.shape)
+        self.backbone = Cylinder3D(cfg.backbone_in_dim, cfg.backbone_channels, cfg.grid.shape,
+                                   checkpoint_blocks=cfg.checkpoint_activations != "none")
         out_dim = self.backbone.out_channels
         c1, c2 = cfg.backbone_channels[1], cfg.backbone_channels[2]
         self.semantic_head = SemanticHead(out_dim, cfg.num_classes)
@@ -162,12 +164,15 @@ class LCPSNet(nn.Module):
     def predict(self, trunk: TrunkFeatures, voxels: CylinderVoxels,
                 pairs: Optional[PairFeatures] = None) -> NetOutput:
         """Stage 6: heads on the backbone's trunk features at the voxel sites (pairs: passed through)."""
+        heads = self.cfg.checkpoint_activations == "all" and checkpoint_active(self)
+        decode = checkpoint_sparse if heads else _plain
         voxel_logits = self.semantic_head(trunk.semantic)
-        center = self.center_head(bev_dense(column_max_pool(self.center_decoder(trunk))))
-        offset = self.offset_head(column_max_pool(self.offset_decoder(trunk)))
+        center = (checkpoint_dense if heads else _plain)(
+            self.center_head, bev_dense(column_max_pool(decode(self.center_decoder, trunk))))
+        offset = self.offset_head(column_max_pool(decode(self.offset_decoder, trunk)))
         fog = None
         if self.fog_decoder is not None and self.fog_head is not None:
-            fog = self.fog_head(column_max_pool(self.fog_decoder(trunk)))
+            fog = self.fog_head(column_max_pool(decode(self.fog_decoder, trunk)))
         return NetOutput(
             voxel_logits=voxel_logits,
             voxel_indices=voxels.voxel_indices,
@@ -201,3 +206,7 @@ class LCPSNet(nn.Module):
         voxel_features = self.fuse(encoded.voxel_features, encoded.point_features, batch, voxels, pairs)
         trunk = self.backbone.forward_trunk(self.compress(voxel_features), voxels.voxel_indices, batch.batch_size)
         return self.predict(trunk, voxels, pairs)
+
+
+def _plain(block: nn.Module, *inputs):
+    return block(*inputs)

@@ -68,6 +68,12 @@ class TrainConfig:
         log_every: write a metrics line every N steps.
         checkpoint_every: write last.pt every N steps (also at every epoch end and at the end).
         sync_bn: convert BatchNorm to SyncBatchNorm under multi-GPU DDP.
+        precision: "fp32", "bf16" (autocast, CPU and CUDA) or "fp16" (autocast with a loss
+            scaler, CUDA only); weights and checkpoints stay float32 (``lcps_model.train.precision``).
+        accumulate: micro-batches of ``batch_size`` frames per optimiser step (the effective batch
+            is ``batch_size * accumulate * world size``); the schedule, ``max_steps``,
+            ``log_every``, ``val_every_steps`` and ``checkpoint_every`` count optimiser steps
+            (docs/training.md, Gradient accumulation).
     """
 
     model: ModelConfig = field(default_factory=lambda: model_preset("nuscenes"))
@@ -95,10 +101,12 @@ class TrainConfig:
     log_every: int = 10
     checkpoint_every: int = 500
     sync_bn: bool = False
+    precision: Literal["fp32", "bf16", "fp16"] = "fp32"
+    accumulate: int = 1
 
     def __post_init__(self) -> None:
         positive = {"epochs": self.epochs, "batch_size": self.batch_size, "log_every": self.log_every,
-                    "checkpoint_every": self.checkpoint_every}
+                    "checkpoint_every": self.checkpoint_every, "accumulate": self.accumulate}
         for name in ("max_steps", "val_every_steps", "max_val_frames"):
             if getattr(self, name) is not None:
                 positive[name] = getattr(self, name)
@@ -124,6 +132,8 @@ class TrainConfig:
                              "postprocess.noise_void=false).")
         if not 0.0 < self.lr_decay_at <= 1.0:
             raise ValueError(f"TrainConfig.lr_decay_at={self.lr_decay_at} must be a run fraction in (0, 1].")
+        if self.precision not in ("fp32", "bf16", "fp16"):
+            raise ValueError(f"TrainConfig.precision={self.precision!r}; expected 'fp32', 'bf16' or 'fp16'.")
         if self.workers < 0:
             raise ValueError(f"TrainConfig.workers={self.workers} must be >= 0.")
 

@@ -15,6 +15,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,8 @@ from lcps_model.nn.network import LCPSNet
 from lcps_model.train.checkpoint import load_checkpoint, restore_rng_state, rng_state, save_checkpoint, unwrap
 from lcps_model.train.config import TrainConfig, check_dataset
 from lcps_model.train.distributed import DistContext, all_reduce_max, barrier, init_distributed, shutdown, wrap_model
+from lcps_model.train.log_lines import LogWindow, peak_memory_mib, train_line, val_line
+from lcps_model.train.precision import LossScaleWatch, check_precision, grad_scaler
 from lcps_model.train.run_folder import append_metrics, check_resume_shards, prepare_fresh_run, truncate_metrics
 from lcps_model.train.schedule import build_scheduler
 from lcps_model.train.step import NonFiniteLoss, train_step
@@ -71,7 +74,7 @@ class TrainResult:
 def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.PathLike,
           val_folder: str | os.PathLike | None = None, resume: bool = False, device: str = "auto",
           stop_after_steps: int | None = None, progress: bool = True, overwrite: bool = False,
-          tensorboard: bool = False) -> TrainResult:
+          tensorboard: bool = False, log_lines: bool | None = None) -> TrainResult:
     """Train LCPSNet on a shard folder (DDP when launched by torchrun).
 
     Args:
@@ -83,14 +86,18 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
         device: "auto", "cpu", "cuda", "cuda:N".
         stop_after_steps: stop (and checkpoint) once this many total steps are done, leaving the
             run resumable; None runs to the end. The schedule still spans the whole run.
-        progress: show tqdm bars (rank 0 only).
+        progress: show tqdm bars (rank 0 only, and only when stderr is a terminal).
+        log_lines: print a text line to stderr every ``log_every`` steps (docs/training.md, Logs);
+            None: when there is no progress bar (``progress`` False or stderr not a terminal).
+            Validation lines are printed either way.
         overwrite: a fresh run may replace the files of an earlier run in ``run_dir`` (otherwise refused).
         tensorboard: also write every metrics.jsonl record as TensorBoard scalars into
             ``run_dir/tensorboard`` (rank 0; ``lcps_model.train.tensorboard``, the ``tensorboard`` extra).
 
     Raises:
         MissingExtraError: ``tensorboard`` without the tensorboard package (before anything runs).
-        NonFiniteLossError: a step's loss is NaN / inf on any rank.
+        NonFiniteLossError: a step's loss is NaN / inf on any rank (fp32 / bf16).
+        LossScaleCollapse: under fp16, the loss scale fell below ``precision.MIN_LOSS_SCALE``.
         ValueError / FileNotFoundError: bad shards, config or shard mismatch on resume, missing checkpoint.
         FileExistsError: a fresh run into a folder holding an earlier run, without ``overwrite``.
     """
@@ -98,6 +105,9 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
     events = TensorBoardLog(run_dir / "tensorboard") if tensorboard else None  # a missing extra fails here
     owns_group = not torch.distributed.is_initialized()
     ctx = init_distributed(device)
+    check_precision(cfg.precision, ctx.device)
+    bars = progress and sys.stderr.isatty()
+    lines = not bars if log_lines is None else log_lines
     # Training draws (DropBlock, dropout) come from torch's global RNG: seed it from the run's seed
     # inside a fork, so a run does not depend on the caller's RNG state and leaves it untouched; a
     # resumed run restores the saved state inside the fork.
@@ -106,7 +116,8 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
         with torch.random.fork_rng(devices=devices):
             torch.manual_seed(cfg.seed)
             return _train(cfg, Path(train_folder), run_dir, None if val_folder is None else Path(val_folder), resume,
-                          ctx, stop_after_steps, progress and ctx.is_main, overwrite, events if ctx.is_main else None)
+                          ctx, stop_after_steps, bars and ctx.is_main, overwrite, events if ctx.is_main else None,
+                          lines and ctx.is_main)
     finally:
         if events is not None:
             events.close()
@@ -116,7 +127,7 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
 
 def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path | None, resume: bool,
            ctx: DistContext, stop_after_steps: int | None, progress: bool, overwrite: bool = False,
-           events: TensorBoardLog | None = None) -> TrainResult:
+           events: TensorBoardLog | None = None, lines: bool = False) -> TrainResult:
     if resume:
         check_resume_shards(run_dir, train_folder)
     classes = read_manifest(train_folder).classes
@@ -138,14 +149,19 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
     warm = None if resume or cfg.init_from is None else warm_start_from_file(net, cfg.init_from)
     net = wrap_model(net.to(ctx.device), ctx, cfg.sync_bn)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scaler = grad_scaler(cfg.precision, ctx.device)
+    watch = LossScaleWatch(scaler)
     sampler = FrameSampler(len(train_ds), ctx.world_size, ctx.rank, shuffle=True, seed=cfg.seed)
-    steps_per_epoch = math.ceil(sampler.num_samples / cfg.batch_size)
+    # One optimiser step takes `accumulate` micro-batches; the last one of an epoch may take fewer.
+    frames_per_step = cfg.batch_size * cfg.accumulate
+    steps_per_epoch = math.ceil(sampler.num_samples / frames_per_step)
     total_steps = cfg.max_steps if cfg.max_steps is not None else cfg.epochs * steps_per_epoch
     scheduler = build_scheduler(optimizer, cfg, total_steps, steps_per_epoch)
 
     resolved = {"train": cfg.to_dict(), "train_shards": str(train_folder),
                 "val_shards": None if val_folder is None else str(val_folder), "world_size": ctx.world_size,
                 "total_steps": total_steps, "steps_per_epoch": steps_per_epoch,
+                "effective_batch": frames_per_step * ctx.world_size,
                 "warm_start": None if warm is None else {"source": warm.source, "loaded": len(warm.loaded),
                                                          "missing": list(warm.missing), "unused": list(warm.unused)}}
     step = epoch = step_in_epoch = 0
@@ -163,6 +179,8 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step, epoch, step_in_epoch, best_pq = state["step"], state["epoch"], state["step_in_epoch"], state["best_pq"]
+        if scaler is not None and "scaler" in state:
+            scaler.load_state_dict(state["scaler"])
         restore_rng_state(state["rng"])
         if ctx.is_main:
             truncate_metrics(run_dir / "metrics.jsonl", step)
@@ -178,7 +196,14 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
                 "scheduler": scheduler.state_dict(), "step": step, "epoch": epoch, "step_in_epoch": step_in_epoch,
                 "best_pq": best_pq, "rng": rng_state(), "train_config": cfg.to_dict(),
                 "model_config": dataclasses.asdict(model_cfg), "classes": classes,
-                "cameras": list(train_ds.manifest.cameras)}
+                "cameras": list(train_ds.manifest.cameras),
+                **({} if scaler is None else {"scaler": scaler.state_dict()})}
+
+    def say(line: str) -> None:
+        if progress:
+            tqdm.write(line, file=sys.stderr)
+        else:
+            print(line, file=sys.stderr, flush=True)
 
     def checkpoint(name: str) -> None:
         if ctx.is_main:
@@ -191,42 +216,65 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
             if events is not None:
                 events.add(record)
 
+    best_step = step
+
     def validate() -> None:
-        nonlocal best_pq
+        nonlocal best_pq, best_step
         if val_ds is None:
             return
+        tic = time.perf_counter()
         if ctx.is_main:
             result = evaluate_dataset(unwrap(net), val_ds, ctx.device, cfg.postprocess, cfg.batch_size,
                                       cfg.workers, cfg.max_val_frames, progress)
             log({"kind": "val", "step": step, "epoch": epoch, **result.to_json_dict()})
             if best_pq is None or result.pq > best_pq:
-                best_pq = float(result.pq)
+                best_pq, best_step = float(result.pq), step
                 save_checkpoint(run_dir / "best.pt", state())
+            say(val_line(step, epoch, result.pq, result.pq_dagger, result.miou, best_pq, best_step))
         barrier(ctx)
+        window.started += time.perf_counter() - tic  # frames/s and ETA are of training alone
 
     end = total_steps if stop_after_steps is None else min(total_steps, stop_after_steps)
     result = TrainResult(run_dir=run_dir, step=step, epoch=epoch, best_pq=best_pq)
     bar = tqdm(total=total_steps, initial=step, desc="train", unit="step", disable=not progress)
     last_val_step = -1
     net.train()
+    window = LogWindow()
+    cuda = ctx.device.type == "cuda"
     while step < end:
         sampler.set_epoch(epoch)
-        sampler.skip(step_in_epoch * cfg.batch_size)
+        # Checkpoints fall on optimiser-step boundaries only, so a resume restarts a whole step.
+        sampler.skip(step_in_epoch * frames_per_step)
         loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers,
-                            collate_fn=collate_frames, pin_memory=ctx.device.type == "cuda",
+                            collate_fn=collate_frames, pin_memory=cuda,
                             generator=torch.Generator().manual_seed(cfg.seed))
-        tic = time.perf_counter()
-        for batch in loader:
-            result.seen_tokens.extend(batch.tokens)
-            batch = batch.to(ctx.device, non_blocking=True)
+        micro_batches = iter(loader)
+        while True:
+            data_tic = time.perf_counter()
+            group = []
+            for batch in micro_batches:
+                result.seen_tokens.extend(batch.tokens)
+                group.append(batch.to(ctx.device, non_blocking=True))
+                if len(group) == cfg.accumulate:
+                    break
+            if not group:
+                break
+            step_tic = time.perf_counter()
+            watch.before()
             try:
-                terms, _ = train_step(net, optimizer, batch, model_cfg, loss_cfg, cfg.grad_clip,
-                                      lambda ok: all_reduce_max(0.0 if ok else 1.0, ctx) == 0)
+                terms, _ = train_step(net, optimizer, group, model_cfg, loss_cfg, cfg.grad_clip,
+                                      lambda ok: all_reduce_max(0.0 if ok else 1.0, ctx) == 0,
+                                      precision=cfg.precision, scaler=scaler)
             except NonFiniteLoss as err:
                 raise NonFiniteLossError(
                     f"step {step + 1} (epoch {epoch}): loss is not finite on at least one rank; terms on rank "
                     f"{ctx.rank}: {err.terms}. Lower the learning rate (--lr), set grad_clip "
                     f"(--set grad_clip=10), or check the shards for bad points; last.pt holds the last good state.") from None
+            watch.after(step + 1)
+            if cuda:
+                torch.cuda.synchronize(ctx.device)  # step time is the GPU's work, not its queueing
+            window.add(sum(len(b.tokens) for b in group) * ctx.world_size, step_tic - data_tic,
+                       time.perf_counter() - step_tic)
             scheduler.step()
             step += 1
             step_in_epoch += 1
@@ -234,10 +282,19 @@ def _train(cfg: TrainConfig, train_folder: Path, run_dir: Path, val_folder: Path
             bar.update(1)
             bar.set_postfix(loss=f"{result.last_loss['total']:.3f}")
             if step % cfg.log_every == 0:
-                toc = time.perf_counter()
-                log({"kind": "train", "step": step, "epoch": epoch, "lr": scheduler.get_last_lr()[0],
-                     "loss": result.last_loss, "frames_per_s": len(batch.tokens) * ctx.world_size / max(toc - tic, 1e-9)})
-            tic = time.perf_counter()
+                summary, peak = window.summary(), peak_memory_mib(ctx.device)
+                lr = scheduler.get_last_lr()[0]
+                log({"kind": "train", "step": step, "epoch": epoch, "lr": lr, "loss": result.last_loss,
+                     "frames_per_s": summary["frames_per_s"], "data_s": summary["data_s"],
+                     "step_s": summary["step_s"], "peak_MiB": peak,
+                     **({} if scaler is None else {"loss_scale": float(scaler.get_scale()),
+                                                    "skipped_steps": watch.skipped_total})})
+                if lines:
+                    say(train_line(step, total_steps, epoch, lr, result.last_loss, summary, peak,
+                                   None if scaler is None else watch.skipped_total))
+                window = LogWindow()
+                if cuda:
+                    torch.cuda.reset_peak_memory_stats(ctx.device)
             if cfg.val_every_steps is not None and step % cfg.val_every_steps == 0:
                 validate()
                 last_val_step = step

@@ -3,8 +3,9 @@
 
 from __future__ import annotations
 
-from typing import Callable
-
+import dataclasses
+from contextlib import nullcontext
+from typing import Callable, Literal, Sequence
 
 import torch
 from torch import nn
@@ -12,12 +13,18 @@ from torch import nn
 from lcps_model.nn.config import ModelConfig
 from lcps_model.data.collate import Batch, network_input
 from lcps_model.train.losses import LossConfig, LossTerms, panoptic_loss
+from lcps_model.train.precision import Precision, autocast
 from lcps_model.nn.network import NetOutput
 from lcps_model.train.targets import bev_instance_targets, voxel_labels
 
 
-def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg: LossConfig) -> tuple[LossTerms, NetOutput]:
+def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg: LossConfig,
+                 precision: Precision = "fp32") -> tuple[LossTerms, NetOutput]:
     """Run ``net`` on a labelled batch and compute every loss term (docs/design.md, Losses).
+
+    With ``precision`` "bf16" / "fp16" the network runs under ``torch.autocast``; its float outputs
+    are cast to float32 and the targets, softmax, Lovasz and every loss term are computed in
+    float32 outside autocast (docs/training.md, Precision).
 
     Args:
         net: LCPSNet (or its DDP wrapper); called on ``network_input(batch, model_cfg.uses_images)``
@@ -39,7 +46,10 @@ def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg:
     """
     if batch.sem_labels is None or batch.inst_labels is None:
         raise ValueError(f"frames {batch.tokens} have no labels; training needs labelled shards.")
-    out: NetOutput = net(network_input(batch, model_cfg.uses_images), point_labels=batch.sem_labels)
+    with autocast(precision, batch.sem_labels.device):
+        out: NetOutput = net(network_input(batch, model_cfg.uses_images), point_labels=batch.sem_labels)
+    if precision != "fp32":
+        out = _float32_output(out)
     sem_voxel = voxel_labels(out.point_voxel, batch.sem_labels, out.voxel_logits.shape[0], model_cfg.num_classes,
                              ignore_index=loss_cfg.ignore_index, noise_trained=loss_cfg.noise == "trained")
     things = torch.tensor(model_cfg.thing_classes, dtype=torch.int64, device=batch.sem_labels.device)
@@ -58,6 +68,13 @@ def forward_loss(net: nn.Module, batch: Batch, model_cfg: ModelConfig, loss_cfg:
     return terms, out
 
 
+def _float32_output(out: NetOutput) -> NetOutput:
+    """``out`` with every floating-point tensor in float32 (differentiable casts)."""
+    return dataclasses.replace(out, **{
+        f.name: value.float() for f in dataclasses.fields(out)
+        if isinstance(value := getattr(out, f.name), torch.Tensor) and value.is_floating_point()})
+
+
 class NonFiniteLoss(RuntimeError):
     """The step's loss is NaN or infinite (on this or, under DDP, another rank); ``terms`` holds this rank's terms."""
 
@@ -66,28 +83,62 @@ class NonFiniteLoss(RuntimeError):
         self.terms = terms
 
 
-def train_step(net: nn.Module, optimizer: torch.optim.Optimizer, batch: Batch, model_cfg: ModelConfig,
-               loss_cfg: LossConfig, grad_clip: float | None = None,
-               all_finite: Callable[[bool], bool] = lambda ok: ok) -> tuple[LossTerms, NetOutput]:
-    """One optimiser step: :func:`forward_loss`, a finite-loss check, zero_grad, backward, gradient
-    clipping and ``optimizer.step()`` (the learning-rate schedule is the caller's).
+def train_step(net: nn.Module, optimizer: torch.optim.Optimizer, batch: Batch | Sequence[Batch],
+               model_cfg: ModelConfig, loss_cfg: LossConfig, grad_clip: float | None = None,
+               all_finite: Callable[[bool], bool] = lambda ok: ok, precision: Precision = "fp32",
+               scaler: torch.amp.GradScaler | None = None) -> tuple[LossTerms, NetOutput]:
+    """One optimiser step: for each micro-batch :func:`forward_loss`, a finite-loss check and the
+    backward of ``total / len(micro-batches)``; then gradient clipping and ``optimizer.step()``
+    (through ``scaler`` under fp16). The learning-rate schedule is the caller's.
 
     Args:
-        net, batch, model_cfg, loss_cfg: as :func:`forward_loss`.
+        net, model_cfg, loss_cfg, precision: as :func:`forward_loss`.
+        batch: one batch, or the micro-batches of one accumulated step (docs/training.md,
+            Gradient accumulation): their gradients add up, each loss divided by their count, so
+            the step follows the mean of the micro-batch losses. Under DDP the gradients are
+            all-reduced once, after the last micro-batch (``no_sync`` before it).
         optimizer: the optimiser over ``net``'s parameters.
-        grad_clip: clip the gradient norm to this value, or None.
+        grad_clip: clip the gradient norm to this value, or None (after unscaling under fp16).
         all_finite: combines this rank's "the loss is finite" with the other ranks' (DDP: an
-            all-reduce), so every rank stops together.
+            all-reduce), so every rank stops together. Not used with a ``scaler``: there a
+            non-finite loss or gradient skips the step and lowers the scale (the caller watches
+            the scale, ``lcps_model.train.precision.LossScaleWatch``).
+        scaler: a ``torch.amp.GradScaler`` (fp16), or None.
+
+    Returns:
+        (loss terms averaged over the micro-batches, detached; the last micro-batch's output).
 
     Raises:
-        NonFiniteLoss: the loss is not finite on some rank; nothing was updated.
+        NonFiniteLoss: without a scaler, the loss is not finite on some rank; nothing was updated.
     """
-    terms, out = forward_loss(net, batch, model_cfg, loss_cfg)
-    if not all_finite(bool(torch.isfinite(terms.total))):
-        raise NonFiniteLoss(terms.as_dict())
+    batches = [batch] if isinstance(batch, Batch) else list(batch)
+    if not batches:
+        raise ValueError("train_step got no micro-batches; pass a Batch or a non-empty list of them.")
     optimizer.zero_grad(set_to_none=True)
-    terms.total.backward()
+    sums: dict[str, torch.Tensor] = {}
+    out = None
+    for i, micro in enumerate(batches):
+        last = i == len(batches) - 1
+        sync = nullcontext() if last or not hasattr(net, "no_sync") else net.no_sync()
+        with sync:
+            terms, out = forward_loss(net, micro, model_cfg, loss_cfg, precision)
+            if scaler is None and not all_finite(bool(torch.isfinite(terms.total))):
+                optimizer.zero_grad(set_to_none=True)
+                raise NonFiniteLoss(terms.as_dict())
+            loss = terms.total / len(batches)
+            (loss if scaler is None else scaler.scale(loss)).backward()
+        for f in dataclasses.fields(terms):
+            value = getattr(terms, f.name)
+            if value is not None:
+                sums[f.name] = sums.get(f.name, 0.0) + value.detach()
+    if scaler is not None and grad_clip is not None:
+        scaler.unscale_(optimizer)
     if grad_clip is not None:
         torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
-    optimizer.step()
-    return terms, out
+    if scaler is None:
+        optimizer.step()
+    else:
+        scaler.step(optimizer)
+        scaler.update()
+    mean = LossTerms(**{name: total / len(batches) for name, total in sums.items()})
+    return mean, out

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from lcps_model.nn.backbone.blocks import ReconBlock, ResBlock, ResContextBlock, UpBlock
+from lcps_model.nn.checkpointing import checkpoint_active, checkpoint_sparse
 from lcps_model.nn.sparse import SparseConvTensor
 
 # Official: the two first downsamplings also halve z; the last two keep it.
@@ -47,11 +48,14 @@ class Cylinder3D(nn.Module):
         in_channels: width of the input voxel features (official 16).
         channels: (context, down1, down2, down3, down4) widths; official (32, 64, 128, 256, 512).
         spatial_shape: (R, P, Z) cells of the grid.
+        checkpoint_blocks: recompute every block's activations in backward during training
+            (``lcps_model.nn.checkpointing``; ``ModelConfig.checkpoint_activations`` "trunk" / "all").
     """
 
     def __init__(self, in_channels: int, channels: tuple[int, int, int, int, int],
-                 spatial_shape: tuple[int, int, int]):
+                 spatial_shape: tuple[int, int, int], checkpoint_blocks: bool = False):
         super().__init__()
+        self.checkpoint_blocks = bool(checkpoint_blocks)
         c0, c1, c2, c3, c4 = channels
         self.spatial_shape = tuple(int(s) for s in spatial_shape)
         self.out_channels = 2 * c1
@@ -83,17 +87,22 @@ class Cylinder3D(nn.Module):
             :class:`TrunkFeatures`; ``semantic`` and ``skip`` on the input sites (same rows, same
             order) with (V, 2 * c1) and (V, c1) features.
         """
+        run = checkpoint_sparse if self.checkpoint_blocks and checkpoint_active(self) else _plain
         x = SparseConvTensor(voxel_features, voxel_indices, self.spatial_shape, batch_size)
-        x = self.context(x)
+        x = run(self.context, x)
         skips = []
         for block in self.down:
-            x, skip = block(x)
+            x, skip = run(block, x)
             skips.append(skip)
         up2 = x
         for level, (block, skip) in enumerate(zip(self.up, reversed(skips))):
-            x = block(x, skip)
+            x = run(block, x, skip)
             if level == 2:
                 up2 = x
-        recon = self.recon(x)
+        recon = run(self.recon, x)
         semantic = recon.replace_feature(torch.cat((recon.features, x.features), dim=1))
         return TrunkFeatures(semantic=semantic, up2=up2, skip=skips[0])
+
+
+def _plain(block: nn.Module, *inputs):
+    return block(*inputs)

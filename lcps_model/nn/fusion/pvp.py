@@ -221,6 +221,11 @@ class PVP(nn.Module):
             ValueError: on mismatched shapes, dtypes or devices, or invalid indices.
         """
         shape = check_grid_shape(grid_shape)
+        if torch.is_autocast_enabled(theta_p.device.type):
+            # The attention (its softmax and the segment sums) runs in float32 under autocast: the
+            # custom Function is not cast by autocast, and its backward runs outside it
+            # (docs/training.md, Precision).
+            theta_p, theta_im = theta_p.float(), theta_im.float()
         self._check_features("theta_p", theta_p, p_indices)
         self._check_features("theta_im", theta_im, im_indices)
         if theta_im.dtype != theta_p.dtype or theta_im.device != theta_p.device:
@@ -239,6 +244,10 @@ class PVP(nn.Module):
             return theta_p
         # Only the W voxels with at least one fused neighbour get an attention term (pair_q is
         # renumbered to those rows); see the module docstring for the chunked computation.
+        with torch.autocast(theta_p.device.type, enabled=False):
+            return self._attend(theta_p, theta_im, rows, pair_q, pair_k)
+
+    def _attend(self, theta_p: Tensor, theta_im: Tensor, rows: Tensor, pair_q: Tensor, pair_k: Tensor) -> Tensor:
         return _PVPAttention.apply(
             theta_p, theta_im, rows, pair_q, pair_k, self.q_proj.weight, self.q_proj.bias, self.k_proj.weight,
             self.v_proj.weight, self.v_proj.bias, self.out_proj.weight, self.out_proj.bias, self.gamma,

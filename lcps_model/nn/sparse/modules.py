@@ -15,6 +15,7 @@ import torch
 from torch import nn
 from torch.profiler import record_function
 
+from lcps_model.nn.sparse.autocast import autocast_dtype
 from lcps_model.nn.sparse.backend import BACKENDS, resolve_backend, spconv_module
 from lcps_model.nn.sparse.function import sparse_conv_features
 from lcps_model.nn.sparse.rulebook import Rulebook, build_conv_rulebook, build_subm_rulebook
@@ -91,20 +92,27 @@ class _SparseConvBase(nn.Module):
         if feats.shape[1] != self.in_channels:
             raise ValueError(f"{type(self).__name__} expects {self.in_channels} input channels, got "
                              f"features of shape {tuple(feats.shape)}")
-        if feats.dtype != self.weight.dtype or feats.device != self.weight.device:
+        weight, bias = self.weight, self.bias
+        low = autocast_dtype(feats.device)
+        if low is not None and feats.dtype.is_floating_point:
+            # Under autocast both operands run in its dtype (weights stay float32 parameters; the
+            # casts are differentiable), as torch's own convolutions do (docs/training.md, Precision).
+            feats, weight = feats.to(low), weight.to(low)
+            bias = None if bias is None else bias.to(low)
+        elif feats.dtype != weight.dtype or feats.device != weight.device:
             raise TypeError(f"{type(self).__name__}: features are {feats.dtype} on {feats.device} but "
                             f"weight is {self.weight.dtype} on {self.weight.device}; call "
                             "module.to(features) or cast the features")
         if resolve_backend(self.backend, feats.device) == "spconv":
-            return self._forward_spconv(x)
+            return self._forward_spconv(x.replace_feature(feats) if feats is not x.features else x, weight, bias)
         if self.conv1x1:
-            out = torch.mm(feats, self.weight.reshape(self.out_channels, self.in_channels).t())
-            return x.replace_feature(out + self.bias if self.bias is not None else out)
+            out = torch.mm(feats, weight.reshape(self.out_channels, self.in_channels).t())
+            return x.replace_feature(out + bias if bias is not None else out)
         with record_function("lcps_rulebook@" + "x".join(str(d) for d in x.spatial_shape)):
             rulebook, indice_dict = self._rulebook(x)
-        out = sparse_conv_features(feats, self.weight, rulebook, rulebook.out_indices.shape[0])
-        if self.bias is not None:
-            out = out + self.bias
+        out = sparse_conv_features(feats, weight, rulebook, rulebook.out_indices.shape[0])
+        if bias is not None:
+            out = out + bias
         return SparseConvTensor._trusted(out, rulebook.out_indices, rulebook.out_spatial_shape,
                                          x.batch_size, indice_dict)
 
@@ -142,6 +150,12 @@ class _SparseConvBase(nn.Module):
                                  f"the paired SparseConv3d produced {list(data.out_spatial_shape)} and "
                                  f"{data.out_indices.shape[0]}")
             return data.transposed(), dict(x.indice_dict)
+        if data is not None and not self.subm and not data.is_subm and data.indices is x.indices and \
+                (data.kernel_size, data.stride, data.padding, data.dilation) == \
+                (self.kernel_size, self.stride, self.padding, self.dilation):
+            # This very conv on these very sites again: an activation-checkpoint recomputation
+            # (lcps_model.nn.checkpointing) that was handed the first pass's rulebooks.
+            return data, dict(x.indice_dict)
         if data is not None:
             if not self.subm or not data.is_subm:
                 raise ValueError(f"{where}: key already used in this tensor; only SubMConv3d layers may "
@@ -176,7 +190,8 @@ class _SparseConvBase(nn.Module):
             indice_dict[self.indice_key] = rulebook
         return rulebook, indice_dict
 
-    def _forward_spconv(self, x: SparseConvTensor) -> SparseConvTensor:
+    def _forward_spconv(self, x: SparseConvTensor, weight: torch.Tensor,
+                        bias: Optional[torch.Tensor]) -> SparseConvTensor:
         sp = spconv_module()
         mod = self.__dict__.get("_spconv_impl")
         if isinstance(x.find_indice_pair(self.indice_key), Rulebook):
@@ -192,12 +207,19 @@ class _SparseConvBase(nn.Module):
                           list(self.padding), list(self.dilation), **common)
             # Kept out of _modules so state_dict/parameters() see only this module's weight and bias.
             object.__setattr__(self, "_spconv_impl", mod)
-        mod.weight = self.weight
-        mod.bias = self.bias
         mod.train(self.training)
         sx = sp.SparseConvTensor(x.features, x.indices, list(x.spatial_shape), x.batch_size,
                                  indice_dict=x.indice_dict)
-        sy = mod(sx)
+        device_type = x.features.device.type
+        # spconv's own autocast hook casts to float16 whatever autocast's dtype: it runs with
+        # autocast off on operands already cast by forward (features, weight and bias of one dtype).
+        with torch.autocast(device_type, enabled=False):
+            if weight is self.weight:
+                mod.weight, mod.bias = self.weight, self.bias
+                sy = mod(sx)
+            else:  # the cast copies are plain tensors, not Parameters: pass them functionally
+                params = {"weight": weight} if bias is None else {"weight": weight, "bias": bias}
+                sy = torch.func.functional_call(mod, params, (sx,))
         return SparseConvTensor._trusted(sy.features, sy.indices, sy.spatial_shape, sy.batch_size,
                                          sy.indice_dict)
 
