@@ -12,9 +12,9 @@ targets, every loss term of the preset, zero_grad, backward and an Adam step). F
 
 Batch B repeats the frame kind B times (distinct random frames; the real keyframe B times).
 
-For each case (preset x batch x frame, each in a fresh subprocess so that its peak memory is its
-own: the growth of max RSS on CPU, ``torch.cuda.max_memory_allocated`` on CUDA) it prints the step
-time, and with the torch sparse backend on CPU a table per level (input grid) from one more step
+For each case (preset x batch x frame x backend x precision x activation checkpointing, each in a
+fresh subprocess so that its peak memory is its own: the growth of max RSS on CPU,
+``torch.cuda.max_memory_allocated`` on CUDA) it prints the step time, and with the torch sparse backend on CPU a table per level (input grid) from one more step
 run under hooks and the torch profiler: sites, FLOPs of a step, time in the sparse convs (forward +
 backward), achieved GFLOP/s, the floor GFLOP/s (one large GEMM of the same widths, measured in the
 same process before and after the steps, the better kept: ``conv_counts.py``) and the ratio; then
@@ -23,9 +23,20 @@ FLOPs. The 1-minute load average before and after the steps is printed: on a sha
 ratios are only as good as the load was steady. ``--infer`` also times the product's
 inference (``lcps_model.infer.predictor.Predictor.predict_batch``: network + panoptic grouping) per frame.
 
+Memory options (docs/training.md, Measured): ``--precision fp32 bf16 [fp16]`` and
+``--checkpoint-activations none all`` run every combination. ``--alloc-peak`` adds, on CPU, the
+allocator's peak of one more step: torch's profiler with ``profile_memory=True`` records every
+allocation and free of the CPU allocator with its running total ("Total Allocated"); the maximum
+of that total over the step is the step's peak above what was allocated before it (weights, Adam
+state, the batch). Max RSS growth is also printed but is coarser: glibc keeps freed pages, and
+pages touched by the first step's warm-up count. With more than one memory option, a table gives
+each variant's allocator peak (CUDA: max_memory_allocated) and step time against the plain fp32
+step of the same case, with the targets (both options together: <= 1/3 of the peak, <= 1.5x the time).
+
 Usage: python benchmarks/train_bench.py [--presets tiny nuscenes-baseline] [--batches 1]
        [--frames random real] [--steps 1] [--warmup 1] [--device cpu] [--threads N]
-       [--backend auto|torch|spconv ...] [--infer] [--pairs] [--no-levels] [--json PATH] [--image-hw H W]
+       [--backend auto|torch|spconv ...] [--precision fp32 bf16 fp16] [--checkpoint-activations none trunk all]
+       [--alloc-peak] [--infer] [--pairs] [--no-levels] [--json PATH] [--image-hw H W]
 The nuScenes presets take about a minute per step on one CPU thread: use --steps 1 --warmup 0.
 """
 
@@ -52,6 +63,7 @@ from lcps_model.infer.predictor import Predictor
 from lcps_model.train.losses import LossConfig
 from lcps_model.nn.network import LCPSNet
 from lcps_model.nn.sparse.modules import _SparseConvBase
+from lcps_model.train.precision import grad_scaler
 from lcps_model.train.step import train_step
 
 BEAMS, AZIMUTHS = 32, 1085
@@ -130,17 +142,19 @@ def set_backend(net: torch.nn.Module, backend: str) -> int:
 
 def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, device: str, backend: str,
              infer: bool, work: Path, levels: bool = True, infer_reps: int = 3,
-             image_hw: tuple[int, int] = IMAGE_HW) -> dict:
+             image_hw: tuple[int, int] = IMAGE_HW, precision: str = "fp32", checkpoint: str = "none",
+             alloc_peak: bool = False) -> dict:
     """Time ``steps`` training steps after ``warmup`` untimed ones; returns the figures as a dict."""
     gen = torch.Generator().manual_seed(0)
     dev = torch.device(device)
-    cfg = model_preset(preset)
+    cfg = dataclasses.replace(model_preset(preset), checkpoint_activations=checkpoint)
     loss_cfg = LossConfig()
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)
         net = LCPSNet(cfg).to(dev).train()
     set_backend(net, backend)
     opt = torch.optim.Adam(net.parameters(), lr=4e-3)
+    scaler = grad_scaler(precision, dev)
     if frame == "real":
         samples = [real_sample(work, cfg, cfg.uses_images, gen)] * batch_size
     else:
@@ -153,7 +167,7 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
             torch.cuda.synchronize()
 
     def step() -> int:  # the step of lcps_model.train.loop.train()
-        _, out = train_step(net, opt, batch, cfg, loss_cfg)
+        _, out = train_step(net, opt, batch, cfg, loss_cfg, precision=precision, scaler=scaler)
         return int(out.voxel_logits.shape[0])
 
     # The centre head (the official BEV U-Net) is dense 2-D work over R x P: its forward is timed
@@ -196,11 +210,13 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
         "cpu_s_per_step": round(cpu_seconds, 3),
         "peak_MiB": round(peak / 2**20, 1), "peak_kind": "cuda max_memory_allocated" if cuda else "max RSS growth",
         "device": torch.cuda.get_device_name(dev) if cuda else "cpu", "threads": torch.get_num_threads(),
-        "backend": backend,
+        "backend": backend, "precision": precision, "checkpoint_activations": checkpoint,
         "center_head_fwd_s": round(head_fwd, 3), "center_head_fwd_bwd_alone_s": round(head_alone, 3),
         "center_head_share": round(head_alone / seconds, 3) if seconds > 0 else None,
     }
     load.append(round(os.getloadavg()[0], 1))
+    if alloc_peak and not cuda:
+        result["alloc_peak_MiB"] = round(allocator_peak_bytes(step) / 2**20, 1)
     if count:
         counter = ConvCounter().attach(net)
         with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
@@ -226,6 +242,47 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
         sync()
         result["infer_s_per_frame"] = round((time.perf_counter() - start) / reps, 4)
     return result
+
+
+def allocator_peak_bytes(fn) -> int:
+    """Peak bytes held by torch's CPU allocator during ``fn()`` above its level before (the module
+    docstring): the maximum "Total Allocated" of the profiler's memory events."""
+    import tempfile
+
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU], profile_memory=True) as prof:
+        fn()
+    with tempfile.TemporaryDirectory() as tmp:
+        trace = Path(tmp) / "trace.json"
+        prof.export_chrome_trace(str(trace))
+        events = json.loads(trace.read_text())["traceEvents"]
+    totals = [e["args"]["Total Allocated"] for e in events if e.get("name") == "[memory]"
+              and e.get("args", {}).get("Device Type") == 0]
+    return max(totals, default=0)
+
+
+def print_memory_options(results: list[dict]) -> None:
+    """Each precision x checkpointing variant against the plain fp32 step of the same case."""
+    key = lambda r: (r["preset"], r["batch"], r["frame"], r["backend"])  # noqa: E731
+    plain = {key(r): r for r in results if not r.get("failed") and r["precision"] == "fp32"
+             and r["checkpoint_activations"] == "none"}
+    rows = [r for r in results if not r.get("failed") and key(r) in plain]
+    if len({(r["precision"], r["checkpoint_activations"]) for r in rows}) < 2:
+        return
+    print("memory options against the plain fp32 step (targets with both: peak <= 1/3, time <= 1.5x):")
+    for r in rows:
+        base = plain[key(r)]
+        field = "alloc_peak_MiB" if "alloc_peak_MiB" in r else "peak_MiB"
+        kind = "allocator peak" if field == "alloc_peak_MiB" else r["peak_kind"]
+        peak_ratio = r[field] / max(base[field], 1e-9)
+        time_ratio = r["s_per_step"] / max(base["s_per_step"], 1e-9)
+        both = r["precision"] != "fp32" and r["checkpoint_activations"] != "none"
+        verdict = ""
+        if both:
+            verdict = " PASS" if peak_ratio <= 1 / 3 and time_ratio <= 1.5 else " FAIL"
+        print(f"  {r['preset']} batch {r['batch']} {r['backend']} {r['precision']:<4} checkpoint "
+              f"{r['checkpoint_activations']:<5}: {kind} {r[field]:9.1f} MiB = {peak_ratio:5.2f}x, "
+              f"{r['s_per_step']:8.2f} s/step = {time_ratio:5.2f}x (max RSS growth {r['peak_MiB']:.0f} MiB){verdict}",
+              flush=True)
 
 
 def _time_center_head(net: torch.nn.Module, batch_size: int, cfg, dev: torch.device, sync) -> float:
@@ -296,6 +353,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
     parser.add_argument("--backend", nargs="+", default=["auto"], choices=("auto", "torch", "spconv"),
                         help="sparse conv backend(s) set on every sparse conv module")
+    parser.add_argument("--precision", nargs="+", default=["fp32"], choices=("fp32", "bf16", "fp16"),
+                        help="TrainConfig.precision of the step (fp16: CUDA only)")
+    parser.add_argument("--checkpoint-activations", nargs="+", default=["none"], choices=("none", "trunk", "all"),
+                        help="ModelConfig.checkpoint_activations of the network")
+    parser.add_argument("--alloc-peak", action="store_true",
+                        help="CPU: also the allocator's peak of one more step (torch profiler memory events)")
     parser.add_argument("--infer", action="store_true", help="also time inference per frame")
     parser.add_argument("--infer-reps", type=int, default=3, help="timed inference passes (after one warm-up)")
     parser.add_argument("--image-hw", type=int, nargs=2, default=list(IMAGE_HW), metavar=("H", "W"),
@@ -311,43 +374,49 @@ def main() -> None:
     if args.single:
         res = run_case(args.presets[0], args.batches[0], args.frames[0], args.steps, args.warmup, args.device,
                        args.backend[0], args.infer, args.work, levels=not args.no_levels,
-                       infer_reps=args.infer_reps, image_hw=tuple(args.image_hw))
+                       infer_reps=args.infer_reps, image_hw=tuple(args.image_hw), precision=args.precision[0],
+                       checkpoint=args.checkpoint_activations[0], alloc_peak=args.alloc_peak)
         print(json.dumps(res))
         return
     results: list[dict] = []
-    for preset in args.presets:
-        for backend in args.backend:
-            for frame in args.frames:
-                for b in args.batches:
-                    cmd = [sys.executable, __file__, "--single", "--presets", preset, "--batches", str(b),
-                           "--frames", frame, "--steps", str(args.steps), "--warmup", str(args.warmup),
-                           "--device", args.device, "--threads", str(args.threads), "--backend", backend,
-                           "--work", str(args.work), "--infer-reps", str(args.infer_reps),
-                           "--image-hw", *map(str, args.image_hw)] + \
-                          (["--infer"] if args.infer else []) + \
-                          (["--no-levels"] if args.no_levels else [])
-                    proc = subprocess.run(cmd, capture_output=True, text=True)
-                    if proc.returncode != 0:
-                        print(f"{preset} batch {b} {frame} backend {backend}: FAILED (exit {proc.returncode})\n"
-                              f"{proc.stderr[-3000:]}", flush=True)
-                        results.append({"preset": preset, "batch": b, "frame": frame, "backend": backend,
-                                        "failed": proc.stderr.strip().splitlines()[-1:]})
-                        continue
-                    res = json.loads(proc.stdout.splitlines()[-1])
-                    results.append({k: v for k, v in res.items() if k != "calls"})
-                    infer = (f", inference {res['infer_s_per_frame'] * 1e3:.1f} ms/frame "
-                             f"({1 / res['infer_s_per_frame']:.1f} FPS)" if "infer_s_per_frame" in res else "")
-                    print(f"{res['preset']} batch {res['batch']} {res['frame']} frame: {res['points']} points, "
-                          f"{res['voxels']} voxels, {res['params_M']} M params: {res['s_per_step']:.3f} s/step "
-                          f"({res['cpu_s_per_step']:.3f} s CPU), "
-                          f"peak {res['peak_MiB']} MiB ({res['peak_kind']}){infer}; centre head (BEV U-Net) "
-                          f"forward {res['center_head_fwd_s']:.3f} s in the step, forward + backward alone "
-                          f"{res['center_head_fwd_bwd_alone_s']:.3f} s = {100 * res['center_head_share']:.0f} % "
-                          f"of the step  "
-                          f"[{res['device']}, {res['threads']} threads, backend {res['backend']}, load average "
-                          f"{' -> '.join(map(str, res['load_avg']))}]", flush=True)
-                    if "calls" in res:
-                        print_levels(res, args.pairs)
+    cases = [(preset, backend, frame, b, precision, ck) for preset in args.presets for backend in args.backend
+             for frame in args.frames for b in args.batches for precision in args.precision
+             for ck in args.checkpoint_activations]
+    for preset, backend, frame, b, precision, ck in cases:
+        cmd = [sys.executable, __file__, "--single", "--presets", preset, "--batches", str(b),
+               "--precision", precision, "--checkpoint-activations", ck,
+               "--frames", frame, "--steps", str(args.steps), "--warmup", str(args.warmup),
+               "--device", args.device, "--threads", str(args.threads), "--backend", backend,
+               "--work", str(args.work), "--infer-reps", str(args.infer_reps),
+               "--image-hw", *map(str, args.image_hw)] + \
+              (["--infer"] if args.infer else []) + \
+              (["--no-levels"] if args.no_levels else []) + \
+              (["--alloc-peak"] if args.alloc_peak else [])
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            print(f"{preset} batch {b} {frame} backend {backend} {precision} checkpoint {ck}: FAILED "
+                  f"(exit {proc.returncode})\n{proc.stderr[-3000:]}", flush=True)
+            results.append({"preset": preset, "batch": b, "frame": frame, "backend": backend,
+                            "precision": precision, "checkpoint_activations": ck,
+                            "failed": proc.stderr.strip().splitlines()[-1:]})
+            continue
+        res = json.loads(proc.stdout.splitlines()[-1])
+        results.append({k: v for k, v in res.items() if k != "calls"})
+        infer = (f", inference {res['infer_s_per_frame'] * 1e3:.1f} ms/frame "
+                 f"({1 / res['infer_s_per_frame']:.1f} FPS)" if "infer_s_per_frame" in res else "")
+        print(f"{res['preset']} batch {res['batch']} {res['frame']} frame: {res['points']} points, "
+              f"{res['voxels']} voxels, {res['params_M']} M params: {res['s_per_step']:.3f} s/step "
+              f"({res['cpu_s_per_step']:.3f} s CPU), "
+              f"peak {res['peak_MiB']} MiB ({res['peak_kind']}){infer}; centre head (BEV U-Net) "
+              f"forward {res['center_head_fwd_s']:.3f} s in the step, forward + backward alone "
+              f"{res['center_head_fwd_bwd_alone_s']:.3f} s = {100 * res['center_head_share']:.0f} % "
+              f"of the step  "
+              f"[{res['device']}, {res['threads']} threads, backend {res['backend']}, {res['precision']}, "
+              f"checkpoint {res['checkpoint_activations']}, load average "
+              f"{' -> '.join(map(str, res['load_avg']))}]", flush=True)
+        if "calls" in res:
+            print_levels(res, args.pairs)
+    print_memory_options(results)
     if args.json is not None:
         args.json.write_text(json.dumps(results, indent=1) + "\n")
 

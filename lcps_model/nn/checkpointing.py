@@ -5,14 +5,21 @@
 * "none": every activation is kept for backward;
 * "trunk": each Cylinder3D block (context, four down, four up, reconstruction) is recomputed in
   backward instead of keeping its activations;
-* "all": also the three instance decoders and the BEV U-Net centre head.
+* "all": also the three instance decoders, the BEV U-Net centre head and, in fused models, the
+  image branch (the ResNet-18 stem and each residual block, the SPP and each ladder step: at
+  nuScenes size its activations, twelve 640 x 360 images at stride 2, rival the BEV U-Net's).
 
 Blocks run under ``torch.utils.checkpoint.checkpoint(use_reentrant=False)`` in training with grad
 enabled only (eval and ``torch.no_grad`` run them plainly). torch stashes the CPU RNG state (and the
 CUDA RNG state of the devices of the tensor arguments; the feature tensors are passed as arguments
 for this) before the first pass and restores it for the recomputation, so DropBlock in the BEV
 U-Net draws the same mask twice, and the gradients equal those of the plain run. The autocast state
-is restored as well.
+is restored as well. PVP's attention dropout lies outside every checkpointed block; its own
+autograd Function recomputes its chunks in backward from the saved keep mask, not from the RNG.
+
+BatchNorm: the recomputation runs each BatchNorm of the block again in training mode, which would
+update its running statistics a second time; it runs with momentum 0 instead (the same batch
+statistics normalise, the running statistics are updated once, as in the plain run).
 
 Sparse blocks: the recomputation is handed the rulebooks the first pass built (the same pairs), so
 a checkpointed block costs its convolutions twice, not its rulebooks.
@@ -21,7 +28,8 @@ a checkpointed block costs its convolutions twice, not its rulebooks.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from contextlib import contextmanager, nullcontext
+from typing import Any, Callable, Iterator
 
 import torch
 from torch import Tensor
@@ -37,9 +45,37 @@ def checkpoint_active(module: torch.nn.Module) -> bool:
     return module.training and torch.is_grad_enabled()
 
 
-def checkpoint_dense(fn: Callable[[Tensor], Tensor], x: Tensor) -> Tensor:
-    """``fn(x)`` with its activations recomputed in backward (a dense block such as the BEV U-Net)."""
-    return checkpoint(fn, x, use_reentrant=False)
+def checkpoint_dense(block: torch.nn.Module, *inputs: Tensor,
+                     fn: Callable[..., Tensor] | None = None) -> Tensor:
+    """``block(*inputs)`` (or ``fn(*inputs)``, a function of ``block``'s modules) with its
+    activations recomputed in backward: a dense block such as the BEV U-Net."""
+    return checkpoint(block if fn is None else fn, *inputs, use_reentrant=False,
+                      context_fn=_recompute_context(block))
+
+
+def _recompute_context(block: Any) -> Callable[[], tuple]:
+    def context_fn() -> tuple:
+        return nullcontext(), _running_stats_off(block)
+    return context_fn
+
+
+@contextmanager
+def _running_stats_off(block: Any) -> Iterator[None]:
+    # Momentum 0 leaves the running statistics exactly as they are (r * 1 + m * 0) while BatchNorm
+    # saves the same tensors for backward as in the first pass (the checkpoint checks that);
+    # num_batches_tracked is put back.
+    norms = [m for m in block.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)
+             and m.track_running_stats] if isinstance(block, torch.nn.Module) else []
+    saved = [(m.momentum, None if m.num_batches_tracked is None else m.num_batches_tracked.clone()) for m in norms]
+    for m in norms:
+        m.momentum = 0.0
+    try:
+        yield
+    finally:
+        for m, (momentum, tracked) in zip(norms, saved):
+            m.momentum = momentum
+            if tracked is not None:
+                m.num_batches_tracked.copy_(tracked)
 
 
 def checkpoint_sparse(block: Callable[..., Any], *inputs: Any) -> Any:
@@ -66,7 +102,7 @@ def checkpoint_sparse(block: Callable[..., Any], *inputs: Any) -> Any:
                 first_pass.update(t.indice_dict)
         return out
 
-    return checkpoint(run, *(t.features for t in sparse), use_reentrant=False)
+    return checkpoint(run, *(t.features for t in sparse), use_reentrant=False, context_fn=_recompute_context(block))
 
 
 def _with(t: SparseConvTensor, features: Tensor, extra: dict) -> SparseConvTensor:

@@ -146,7 +146,8 @@ class ModelConfig:
             statistics are updated once per scan) or "batch" (over every point of the batch).
             Eval uses the running statistics either way.
         checkpoint_activations: "none", "trunk" (recompute the Cylinder3D blocks in backward) or
-            "all" (also the three instance decoders and the BEV U-Net); training memory only, the
+            "all" (also the three instance decoders, the BEV U-Net and the image branch's
+            blocks); training memory only, the
             gradients and the weights are those of "none" (``lcps_model.nn.checkpointing``).
         pvp_layer_scale: None (paper: ``theta = Att + theta_p``) or the initial value of a learnt
             per-channel scale on PVP's attention term (LayerScale, ``theta = gamma * Att +

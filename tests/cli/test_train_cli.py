@@ -117,3 +117,49 @@ def test_a_config_that_contradicts_the_manifest_is_refused(tmp_path):
     unknown = runner.invoke(app, [str(shards), "--out", str(tmp_path / "r"), "--preset", "tiny",
                                   "--set", "model.pvp.heads=4"])
     assert unknown.exit_code == 1 and "unknown key 'model.pvp'" in unknown.output
+
+
+def test_no_progress_prints_a_log_line_and_a_validation_line(tmp_path):
+    import re
+    import subprocess
+    import sys
+
+    shards = write_tiny_shards(tmp_path / "s", num_frames=2, points_per_frame=80)
+    run = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "cli.train", str(shards), "--val", str(shards), "--out", str(run),
+                           "--preset", "tiny", "--max-steps", "2", "--batch-size", "1", "--no-progress",
+                           "--set", "log_every=2", "--set", "val_every_steps=2", "--threads", "1"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    train_lines = [line for line in proc.stderr.splitlines() if line.startswith("train step")]
+    assert len(train_lines) == 1, proc.stderr  # log_every=2: one line for steps 1-2
+    assert re.fullmatch(r"train step 2/2 epoch \d+ lr \d\.\d{3}e[-+]\d\d \| loss total [\d.]+ sem_ce [\d.]+ sem_lovasz "
+                        r"[\d.]+ center [\d.]+ offset [\d.]+ \| data [\d.]+ s step [\d.]+ s \| [\d.]+ frames/s \| "
+                        r"peak \d+ MiB \| ETA 0:00:00", train_lines[0]), train_lines[0]
+    val_lines = [line for line in proc.stderr.splitlines() if line.startswith("val step")]
+    assert len(val_lines) == 1, proc.stderr
+    assert re.fullmatch(r"val step 2 epoch \d+ \| PQ [\d.]+ PQ-dagger [\d.]+ mIoU [\d.]+ \| best PQ [\d.]+ \(step 2\)",
+                        val_lines[0]), val_lines[0]
+    record = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()][0]
+    assert record["kind"] == "train" and record["frames_per_s"] > 0 and record["peak_MiB"] > 0
+
+
+def test_print_config_prints_the_resolved_config_and_runs_nothing(tmp_path):
+    shards = write_tiny_shards(tmp_path / "s", num_frames=1, points_per_frame=80)
+    run = tmp_path / "run"
+    result = runner.invoke(app, [str(shards), "--out", str(run), "--preset", "tiny", "--precision", "bf16",
+                                 "--checkpoint-activations", "all", "--accumulate", "4", "--print-config"])
+    assert result.exit_code == 0, result.output
+    printed = json.loads(result.stdout)
+    assert printed["train"]["precision"] == "bf16" and printed["train"]["accumulate"] == 4
+    assert printed["train"]["model"]["checkpoint_activations"] == "all"
+    assert not run.exists()
+    # The printed config reruns as --config (its train block).
+    (tmp_path / "c.json").write_text(result.stdout)
+    again = runner.invoke(app, [str(shards), "--config", str(tmp_path / "c.json"), "--print-config"])
+    assert json.loads(again.stdout)["train"] == printed["train"]
+    bad = runner.invoke(app, [str(shards), "--preset", "tiny", "--checkpoint-activations", "some", "--print-config"])
+    assert bad.exit_code == 1 and "checkpoint_activations" in bad.output
+    cpu_fp16 = runner.invoke(app, [str(shards), "--preset", "tiny", "--precision", "fp16", "--device", "cpu",
+                                   "--out", str(tmp_path / "r16"), "--no-progress"])
+    assert cpu_fp16.exit_code == 1 and "bf16" in cpu_fp16.output

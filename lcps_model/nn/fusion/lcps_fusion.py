@@ -77,7 +77,8 @@ class LCPSFusion(nn.Module):
         self.official = cfg.compat == "official"
         self.sara_tau = cfg.sara_tau
         c = cfg.image_channels
-        self.image_branch = SwiftNetResNet18(out_channels=c, spp_channels=c, stem_stride=cfg.image_stem_stride)
+        self.image_branch = SwiftNetResNet18(out_channels=c, spp_channels=c, stem_stride=cfg.image_stem_stride,
+                                             checkpoint_blocks=cfg.checkpoint_activations == "all")
         self.sara = SARA(c, cfg.num_classes, cfg.sara_tau, use_gt_class=cfg.sara_use_gt_class) if cfg.sara else None
         image_dim = 2 * c if cfg.sara else c
         if self.mode == "pvp":

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
+from lcps_model.nn.checkpointing import checkpoint_active, checkpoint_dense
+
 RESNET18_BLOCKS: tuple[int, int, int, int] = (2, 2, 2, 2)
 RESNET18_WIDTHS: tuple[int, int, int, int] = (64, 128, 256, 512)
 
@@ -57,13 +59,16 @@ class ResNet18Encoder(nn.Module):
         stem_stride: stride of the 7x7 ``conv1``: 2 is torchvision / ImageNet, 1 is the official
             LCPS SwiftNet (so ``layer1`` sits at stride 2 of the input). The stride is not a
             parameter, so ImageNet weights load either way.
+        checkpoint_blocks: in training, recompute the stem's and each residual block's
+            activations in backward (``lcps_model.nn.checkpointing``).
 
     Strides of the outputs w.r.t. the input: ``layer1`` 2 * s, ``layer2`` 4 * s, ``layer3`` 8 * s,
     ``layer4`` 16 * s with ``s = stem_stride``; every stride-2 step maps a size n to ceil(n / 2).
     """
 
-    def __init__(self, stem_stride: int = 1):
+    def __init__(self, stem_stride: int = 1, checkpoint_blocks: bool = False):
         super().__init__()
+        self.checkpoint_blocks = bool(checkpoint_blocks)
         if stem_stride not in (1, 2):
             raise ValueError(f"ResNet18Encoder.stem_stride must be 1 (official LCPS) or 2 (torchvision); "
                              f"got {stem_stride!r}")
@@ -95,9 +100,20 @@ class ResNet18Encoder(nn.Module):
         Returns:
             The four stage outputs, (S, 64 / 128 / 256 / 512, h_i, w_i) at the strides above.
         """
-        x = self.maxpool(self.relu(self.bn1(self.conv1(images))))
-        skips: list[Tensor] = []
+        if not (self.checkpoint_blocks and checkpoint_active(self)):
+            x = self._stem(images)
+            skips: list[Tensor] = []
+            for stage in self.stages():
+                x = stage(x)
+                skips.append(x)
+            return skips
+        x = checkpoint_dense(self, images, fn=self._stem)
+        skips = []
         for stage in self.stages():
-            x = stage(x)
+            for block in stage:
+                x = checkpoint_dense(block, x)
             skips.append(x)
         return skips
+
+    def _stem(self, images: Tensor) -> Tensor:
+        return self.maxpool(self.relu(self.bn1(self.conv1(images))))

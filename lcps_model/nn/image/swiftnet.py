@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from lcps_model.nn.checkpointing import checkpoint_active, checkpoint_dense
 from lcps_model.nn.image.resnet import ResNet18Encoder
 
 # The official SPP uses a smaller BN momentum than the rest of the network (0.024 / 2).
@@ -122,6 +123,8 @@ class SwiftNetResNet18(nn.Module):
             stem (output stride 4, about 4x cheaper).
         blend_kernel: kernel size of each ladder step's blend conv (official 3).
         generator: RNG of the initialisation (None: torch's default generator).
+        checkpoint_blocks: in training, recompute the activations of the stem, each residual block,
+            the SPP and each ladder step in backward (``lcps_model.nn.checkpointing``).
 
     Initialisation as the official code: Kaiming-normal (fan_out) convs, BN weight 1 / bias 0; no
     conv has a bias, so ``generator`` determines every parameter. The encoder may then take
@@ -129,12 +132,14 @@ class SwiftNetResNet18(nn.Module):
     """
 
     def __init__(self, out_channels: int = 128, spp_channels: int = 128, spp_grids: tuple[int, ...] = (8, 4, 2),
-                 stem_stride: int = 1, blend_kernel: int = 3, generator: torch.Generator | None = None):
+                 stem_stride: int = 1, blend_kernel: int = 3, generator: torch.Generator | None = None,
+                 checkpoint_blocks: bool = False):
         super().__init__()
+        self.checkpoint_blocks = bool(checkpoint_blocks)
         if out_channels < 1 or spp_channels < 1 or blend_kernel < 1 or blend_kernel % 2 == 0:
             raise ValueError("SwiftNetResNet18: out_channels and spp_channels must be >= 1 and blend_kernel a "
                              f"positive odd int; got {out_channels}, {spp_channels}, {blend_kernel}")
-        self.encoder = ResNet18Encoder(stem_stride)
+        self.encoder = ResNet18Encoder(stem_stride, checkpoint_blocks=checkpoint_blocks)
         c1, c2, c3, c4 = self.encoder.stage_channels
         self.spp = SpatialPyramidPooling(c4, spp_channels, out_channels, spp_grids)
         # Coarse to fine: skips from layer3, layer2, layer1.
@@ -174,8 +179,13 @@ class SwiftNetResNet18(nn.Module):
         if images.ndim != 4 or images.shape[1] != 3 or not images.is_floating_point():
             raise ValueError("SwiftNetResNet18 expects (S, 3, h, w) float normalised images; got "
                              f"{tuple(images.shape)} {images.dtype} (use normalize_images on uint8 images)")
+        run = checkpoint_dense if self.checkpoint_blocks and checkpoint_active(self) else _plain
         skips = self.encoder(images)
-        x = self.spp(skips[3])
+        x = run(self.spp, skips[3])
         for skip, up in zip(skips[2::-1], self.upsample):
-            x = up(x, skip)
+            x = run(up, x, skip)
         return x
+
+
+def _plain(block: nn.Module, *inputs: Tensor) -> Tensor:
+    return block(*inputs)

@@ -47,11 +47,13 @@ def _net(cfg) -> LCPSNet:
         return LCPSNet(cfg).train()
 
 
-def _grads(cfg, batch, precision="fp32", rng_seed=5):
+def _grads(cfg, batch, precision="fp32", rng_seed=5, buffers=None):
     net = _net(cfg)
     torch.manual_seed(rng_seed)  # DropBlock / PVP dropout draws
     terms, _ = forward_loss(net, batch, cfg, LossConfig(), precision)
     terms.total.backward()
+    if buffers is not None:
+        buffers.update({n: b.clone() for n, b in net.named_buffers()})
     return terms, {n: p.grad for n, p in net.named_parameters()}
 
 
@@ -60,9 +62,14 @@ def test_checkpointing_gives_the_plain_gradients_bit_for_bit(mode, one_thread):
     cfg = model_preset("tiny-full")  # DropBlock 0.5 in the BEV U-Net, PVP attention dropout 0.1
     assert cfg.bev_dropblock_prob > 0 and cfg.pvp_attn_dropout > 0
     batch = collate_frames(_frames(cfg, 2))
-    plain_terms, plain = _grads(cfg, batch)
-    ck_terms, ck = _grads(dataclasses.replace(cfg, checkpoint_activations=mode), batch)
+    plain_stats, ck_stats = {}, {}
+    plain_terms, plain = _grads(cfg, batch, buffers=plain_stats)
+    ck_terms, ck = _grads(dataclasses.replace(cfg, checkpoint_activations=mode), batch, buffers=ck_stats)
     assert torch.equal(plain_terms.total, ck_terms.total)
+    # BatchNorm running statistics are updated once, not again by the recomputation.
+    assert plain_stats.keys() == ck_stats.keys()
+    for name in plain_stats:
+        assert torch.equal(plain_stats[name], ck_stats[name]), name
     assert plain.keys() == ck.keys()
     for name in plain:
         assert (plain[name] is None) == (ck[name] is None), name
