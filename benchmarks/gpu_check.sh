@@ -6,11 +6,16 @@
 #      nuscenes-baseline and nuscenes-full at batch 2, with spconv and with the pure-torch backend:
 #      s/step and peak memory (torch.cuda.max_memory_allocated); inference per frame (batch 1);
 #   4. the targets: training peak <= 10 GB (half of the official 20-22 GB per GPU at batch 2) and
-#      inference faster than the paper's 8.3 FPS.
+#      inference faster than the paper's 8.3 FPS;
+#   5. the memory options (docs/training.md): nuscenes-full at batch 2, fp32 / fp16 / bf16 x
+#      activation checkpointing none / all, spconv and pure torch: peak memory and s/step of each,
+#      against the plain fp32 step and against the target (<= 7 GB with both options, a third of the
+#      official 20-22 GB).
 #
 # Usage: bash benchmarks/gpu_check.sh [--dry-run]
 #   --dry-run: no set-up and no CUDA: the same steps and Python entry points on CPU with the tiny
-#              presets and 72x128 images (what the test suite runs), using PY (default .venv/bin/python).
+#              presets and 72x128 images (what the test suite runs), using PY (default .venv/bin/python);
+#              the memory options there: tiny-baseline, fp32 / bf16 (fp16 is CUDA only) x none / all.
 # Environment: LCPS_GPU_VENV (default .venv-gpu), LCPS_WHEELS (a folder of wheels for an offline
 #   machine: pip installs from it with --no-index), LCPS_TORCH_INDEX (a pip index URL holding CUDA
 #   builds of torch, for a machine whose default torch 2.13.0 is a CPU build), LCPS_GPU_OUT (results
@@ -105,4 +110,16 @@ PYTHONPATH=benchmarks $PY benchmarks/train_bench.py "${BENCH[@]}" --json "$OUT_D
 
 say "targets"
 $PY benchmarks/gpu_targets.py "$OUT_DIR/train_bench.json"
-say "done; figures in $OUT_DIR/train_bench.json"
+
+if [[ $DRY == 1 ]]; then
+  MEM=(--device cpu --presets tiny-baseline --batches 2 --frames random --backend torch --precision fp32 bf16
+       --checkpoint-activations none all --steps 1 --warmup 0 --no-levels)
+else
+  MEM=(--device cuda --presets nuscenes-full --batches 2 --frames random --backend "${BACKENDS[@]}"
+       --precision fp32 fp16 bf16 --checkpoint-activations none all --steps 3 --warmup 2 --no-levels)
+fi
+say "memory options: benchmarks/train_bench.py ${MEM[*]}"
+PYTHONPATH=benchmarks $PY benchmarks/train_bench.py "${MEM[@]}" --json "$OUT_DIR/memory_options.json"
+say "memory targets"
+$PY benchmarks/gpu_targets.py "$OUT_DIR/memory_options.json" --no-inference
+say "done; figures in $OUT_DIR/train_bench.json and $OUT_DIR/memory_options.json"

@@ -25,11 +25,14 @@ inference (``lcps_model.infer.predictor.Predictor.predict_batch``: network + pan
 
 Memory options (docs/training.md, Measured): ``--precision fp32 bf16 [fp16]`` and
 ``--checkpoint-activations none all`` run every combination. ``--alloc-peak`` adds, on CPU, the
-allocator's peak of one more step: torch's profiler with ``profile_memory=True`` records every
-allocation and free of the CPU allocator with its running total ("Total Allocated"); the maximum
-of that total over the step is the step's peak above what was allocated before it (weights, Adam
-state, the batch). Max RSS growth is also printed but is coarser: glibc keeps freed pages, and
-pages touched by the first step's warm-up count. With more than one memory option, a table gives
+allocator's peak over the timed steps: a thread reads glibc's ``mallinfo2()`` every millisecond (bytes
+in use in the heap plus in mmapped blocks: every CPU tensor's storage, and nothing already freed),
+and the largest reading less the one before the steps is the peak above what was allocated before
+(weights, Adam state from the warm-up if any, the batch). A free-and-reallocate inside one
+millisecond can be missed, a large activation cannot (it lives for the rest of the forward). torch's
+profiler (``profile_memory=True``) gives the exact running total too, but at nuScenes size it makes a
+step several times slower and its trace holds every allocation. Max RSS growth is also printed but
+is coarser: glibc keeps freed pages mapped, so it counts memory that is free again. With more than one memory option, a table gives
 each variant's allocator peak (CUDA: max_memory_allocated) and step time against the plain fp32
 step of the same case, with the targets (both options together: <= 1/3 of the peak, <= 1.5x the time).
 
@@ -193,10 +196,12 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     head_seconds.clear()
+    sampler = AllocatorPeak().start() if alloc_peak and not cuda else None
     start, cpu_start = time.perf_counter(), time.process_time()
     for _ in range(steps):
         voxels = step()
     sync()
+    alloc_bytes = None if sampler is None else sampler.stop()
     seconds = (time.perf_counter() - start) / steps
     cpu_seconds = (time.process_time() - cpu_start) / steps
     for hook in hooks:
@@ -215,8 +220,8 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
         "center_head_share": round(head_alone / seconds, 3) if seconds > 0 else None,
     }
     load.append(round(os.getloadavg()[0], 1))
-    if alloc_peak and not cuda:
-        result["alloc_peak_MiB"] = round(allocator_peak_bytes(step) / 2**20, 1)
+    if alloc_bytes is not None:
+        result["alloc_peak_MiB"] = round(alloc_bytes / 2**20, 1)
     if count:
         counter = ConvCounter().attach(net)
         with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
@@ -244,20 +249,45 @@ def run_case(preset: str, batch_size: int, frame: str, steps: int, warmup: int, 
     return result
 
 
-def allocator_peak_bytes(fn) -> int:
-    """Peak bytes held by torch's CPU allocator during ``fn()`` above its level before (the module
-    docstring): the maximum "Total Allocated" of the profiler's memory events."""
-    import tempfile
+class AllocatorPeak:
+    """Peak bytes in use in glibc's allocator while running, above the level at :meth:`start`
+    (the module docstring); Linux with glibc 2.33 or later."""
 
-    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU], profile_memory=True) as prof:
-        fn()
-    with tempfile.TemporaryDirectory() as tmp:
-        trace = Path(tmp) / "trace.json"
-        prof.export_chrome_trace(str(trace))
-        events = json.loads(trace.read_text())["traceEvents"]
-    totals = [e["args"]["Total Allocated"] for e in events if e.get("name") == "[memory]"
-              and e.get("args", {}).get("Device Type") == 0]
-    return max(totals, default=0)
+    def __init__(self, period_s: float = 1e-3):
+        import ctypes
+        import threading
+
+        class _MallInfo2(ctypes.Structure):
+            _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
+                                                             "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+        self._libc = ctypes.CDLL("libc.so.6")
+        self._libc.mallinfo2.restype = _MallInfo2
+        self._period = period_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self.base = self.peak = 0
+
+    def in_use(self) -> int:
+        info = self._libc.mallinfo2()
+        return int(info.uordblks + info.hblkhd)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.peak = max(self.peak, self.in_use())
+            time.sleep(self._period)
+
+    def start(self) -> "AllocatorPeak":
+        self.base = self.peak = self.in_use()
+        self._thread.start()
+        return self
+
+    def stop(self) -> int:
+        """Stop sampling; the peak in bytes above the start level."""
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, self.in_use())
+        return self.peak - self.base
 
 
 def print_memory_options(results: list[dict]) -> None:
@@ -358,7 +388,7 @@ def main() -> None:
     parser.add_argument("--checkpoint-activations", nargs="+", default=["none"], choices=("none", "trunk", "all"),
                         help="ModelConfig.checkpoint_activations of the network")
     parser.add_argument("--alloc-peak", action="store_true",
-                        help="CPU: also the allocator's peak of one more step (torch profiler memory events)")
+                        help="CPU: also the allocator's peak over the timed steps (glibc mallinfo2, sampled)")
     parser.add_argument("--infer", action="store_true", help="also time inference per frame")
     parser.add_argument("--infer-reps", type=int, default=3, help="timed inference passes (after one warm-up)")
     parser.add_argument("--image-hw", type=int, nargs=2, default=list(IMAGE_HW), metavar=("H", "W"),

@@ -1,7 +1,8 @@
 """benchmarks/gpu_check.sh --dry-run: every step of the GPU check that needs no CUDA, on CPU.
 
 The dry run skips the set-up and runs the same entry points (pytest on the CUDA-only tests, which
-skip here; train_bench.py at batch 2 with inference; gpu_targets.py) on the tiny presets.
+skip here; train_bench.py at batch 2 with inference; gpu_targets.py; the memory options, fp32 / bf16 x
+checkpointing none / all) on the tiny presets.
 """
 
 from __future__ import annotations
@@ -27,9 +28,16 @@ def test_dry_run_runs_every_step_and_reports_targets(tmp_path: Path):
                                                                          ("tiny-full", 2, "torch")]
     for r in results:
         assert r["s_per_step"] > 0 and r["peak_MiB"] > 0 and r["infer_s_per_frame"] > 0 and r["points"] == 2 * 34720
-    # One memory line and one inference line per case, each with a verdict.
+    # One memory line and one inference line per case, each with a verdict; then one memory line
+    # per memory-options case.
     verdicts = [line.split()[0] for line in out.splitlines() if line.split()[:1] in (["PASS"], ["FAIL"], ["MISSING"])]
-    assert len(verdicts) == 4 and set(verdicts) <= {"PASS", "FAIL"}
+    assert len(verdicts) == 4 + 4 and set(verdicts) <= {"PASS", "FAIL"}
+    options = json.loads((tmp_path / "memory_options.json").read_text())
+    assert [(r["precision"], r["checkpoint_activations"]) for r in options] == [
+        ("fp32", "none"), ("fp32", "all"), ("bf16", "none"), ("bf16", "all")]
+    assert all(r["s_per_step"] > 0 and r["peak_MiB"] > 0 for r in options)
+    assert "memory options against the plain fp32 step" in out
+    assert sum("bf16 checkpoint all" in line and "vs <= 7.0 GB" in line for line in out.splitlines()) == 1
 
 
 def test_targets_report_missing_and_failed_cases(tmp_path: Path):
@@ -49,6 +57,18 @@ def test_targets_report_missing_and_failed_cases(tmp_path: Path):
     assert lines[1].startswith("PASS") and "10.0 FPS" in lines[1]
     assert lines[2].startswith("FAIL") and "did not run (OOM)" in lines[2]
     assert lines[3].startswith("MISSING")
+    options = tmp_path / "o.json"
+    options.write_text(json.dumps([
+        {"preset": "p", "batch": 2, "frame": "random", "backend": "torch", "precision": "bf16",
+         "checkpoint_activations": "all", "peak_MiB": 8000.0, "peak_kind": "k", "s_per_step": 1.0, "device": "G"},
+        {"preset": "p", "batch": 2, "frame": "random", "backend": "torch", "precision": "fp32",
+         "checkpoint_activations": "none", "peak_MiB": 8000.0, "peak_kind": "k", "s_per_step": 1.0, "device": "G"},
+    ]))
+    memory = subprocess.run([sys.executable, str(REPO / "benchmarks" / "gpu_targets.py"), str(options), "--no-inference"],
+                            capture_output=True, text=True, timeout=60).stdout.splitlines()
+    # 8000 MiB = 8.39 GB: over 7 GB with both memory options, under 10 GB for the plain step.
+    assert len(memory) == 2 and memory[0].startswith("FAIL") and "vs <= 7.0 GB" in memory[0]
+    assert memory[1].startswith("PASS") and "vs <= 10.0 GB" in memory[1]
     bad = subprocess.run([sys.executable, str(REPO / "benchmarks" / "gpu_targets.py"), str(tmp_path / "none.json")],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "cannot read" in bad.stdout

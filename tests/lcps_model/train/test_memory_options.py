@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -19,11 +21,17 @@ from lcps_model.train.precision import LossScaleCollapse, LossScaleWatch, check_
 from lcps_model.train.step import forward_loss, train_step
 from schemas.manifest import read_manifest
 
-import sys
-from pathlib import Path
+BENCHMARKS = Path(__file__).resolve().parents[3] / "benchmarks"
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benchmarks"))
-from train_bench import random_sample  # noqa: E402  (the benchmark's nuScenes-like frames, small images)
+
+def _random_sample(*args):
+    """``benchmarks/train_bench.py``'s nuScenes-like frame (34,720 points; images as asked)."""
+    sys.path.insert(0, str(BENCHMARKS))  # train_bench imports its sibling conv_counts
+    try:
+        import train_bench
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+    return train_bench.random_sample(*args)
 
 
 @pytest.fixture
@@ -38,7 +46,7 @@ def one_thread():
 
 def _frames(cfg, n: int, seed: int = 0):
     gen = torch.Generator().manual_seed(seed)
-    return [random_sample(i, cfg, cfg.uses_images, gen, (72, 128)) for i in range(n)]
+    return [_random_sample(i, cfg, cfg.uses_images, gen, (72, 128)) for i in range(n)]
 
 
 def _net(cfg) -> LCPSNet:
@@ -215,3 +223,25 @@ def test_bf16_run_saves_float32_checkpoints_and_its_precision(tmp_path):
     assert state["train_config"]["precision"] == "bf16"
     assert state["train_config"]["model"]["checkpoint_activations"] == "trunk"
     assert TrainConfig.from_dict(state["train_config"]) == cfg
+
+
+def test_with_a_scaler_a_non_finite_gradient_skips_the_step_and_lowers_the_scale():
+    # The fp16 path's scaler plumbing, on the CPU (fp16 autocast itself is CUDA only): an inf in
+    # one gradient must leave every weight as it was and halve the scale.
+    cfg = model_preset("tiny-baseline")
+    batch = collate_frames(_frames(cfg, 1))
+    net = _net(cfg)
+    before = {n: p.detach().clone() for n, p in net.named_parameters()}
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    scaler = torch.amp.GradScaler("cpu", init_scale=2.0 ** 10)
+    hook = net.semantic_head.parameters().__next__().register_hook(lambda g: g * float("inf"))
+    watch = LossScaleWatch(scaler)
+    watch.before()
+    train_step(net, opt, batch, cfg, LossConfig(), scaler=scaler)
+    assert watch.after(1) is True and scaler.get_scale() == 2.0 ** 9
+    assert all(torch.equal(before[n], p) for n, p in net.named_parameters())
+    hook.remove()
+    watch.before()
+    train_step(net, opt, batch, cfg, LossConfig(), scaler=scaler)
+    assert watch.after(2) is False and watch.skipped_in_a_row == 0
+    assert not all(torch.equal(before[n], p) for n, p in net.named_parameters())
