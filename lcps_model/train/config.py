@@ -85,6 +85,12 @@ class TrainConfig:
         log_every: write a metrics line every N steps.
         checkpoint_every: write last.pt every N steps (also at every epoch end and at the end).
         sync_bn: convert BatchNorm to SyncBatchNorm under multi-GPU DDP.
+        precision: "fp32", "bf16" (autocast, CPU and CUDA) or "fp16" (autocast with a loss
+            scaler, CUDA only); weights and checkpoints stay float32 (``lcps_model.train.precision``).
+        accumulate: micro-batches of ``batch_size`` frames per optimiser step (the effective batch
+            is ``batch_size * accumulate * world size``); the schedule, ``max_steps``,
+            ``log_every``, ``val_every_steps`` and ``checkpoint_every`` count optimiser steps
+            (docs/training.md, Gradient accumulation).
     """
 
     model: ModelConfig = field(default_factory=lambda: model_preset("nuscenes"))
@@ -112,12 +118,15 @@ class TrainConfig:
     log_every: int = 10
     checkpoint_every: int = 500
     sync_bn: bool = False
+    precision: Literal["fp32", "bf16", "fp16"] = "fp32"
+    accumulate: int = 1
 
     def __post_init__(self) -> None:
         # Upper bounds keep every count inside the int64 / islice / RNG-seed ranges the loop hands them
         # to, so a typo is one message here instead of an overflow deep in a DataLoader worker.
         counts = {"epochs": (self.epochs, MAX_COUNT), "batch_size": (self.batch_size, MAX_BATCH_SIZE),
-                  "log_every": (self.log_every, MAX_COUNT), "checkpoint_every": (self.checkpoint_every, MAX_COUNT)}
+                  "log_every": (self.log_every, MAX_COUNT), "checkpoint_every": (self.checkpoint_every, MAX_COUNT),
+                  "accumulate": (self.accumulate, MAX_COUNT)}
         for name in ("max_steps", "val_every_steps", "max_val_frames"):
             if getattr(self, name) is not None:
                 counts[name] = (getattr(self, name), MAX_COUNT)
@@ -153,6 +162,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.weight_decay={self.weight_decay} must be a finite number >= 0.")
         if self.grad_clip is not None and not (math.isfinite(self.grad_clip) and self.grad_clip > 0):
             raise ValueError(f"TrainConfig.grad_clip={self.grad_clip} must be a finite number > 0, or null (no clipping).")
+        if self.precision not in ("fp32", "bf16", "fp16"):
+            raise ValueError(f"TrainConfig.precision={self.precision!r}; expected 'fp32', 'bf16' or 'fp16'.")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready nested dict (the ``train`` block of config.json)."""
