@@ -127,7 +127,8 @@ def test_a_step_that_makes_weights_non_finite_stops_before_saving_them(shards, t
     result = runner.invoke(train_app, [str(shards), "--out", str(run), "--max-steps", "4",
                                        "--set", "checkpoint_every=1", *TRAIN])
     out = one_line_error(result, "step 3", "NaN/inf", "stopped without saving them", f"{run / 'last.pt'} holds step 2")
-    assert len(out.strip().splitlines()) == 1
+    # One error line after the run's own log lines (one per log_every step without a progress bar).
+    assert len([line for line in out.strip().splitlines() if not line.startswith("train step")]) == 1
     state = load_checkpoint(run / "last.pt")  # refuses non-finite weights: last.pt holds what the message says
     assert state["step"] == 2
 
