@@ -25,6 +25,12 @@ from schemas.classes import nuscenes_class_info
 runner = CliRunner()
 
 
+def message_lines(out: str) -> list[str]:
+    """The output's lines other than a training run's own log lines (``train step ...`` / ``val step ...``,
+    printed every log_every steps when there is no progress bar)."""
+    return [line for line in out.strip().splitlines() if not line.startswith(("train step ", "val step "))]
+
+
 def one_line_error(result, *needles: str) -> str:
     """Exit 1, no traceback (printed or escaped), every needle in the message; returns the output."""
     assert result.exit_code == 1, result.output
@@ -218,7 +224,7 @@ def test_full_disk_on_checkpoint_save(tmp_path, monkeypatch):
     monkeypatch.setattr(schemas.atomic, "_fsync", full_after_config)
     out = one_line_error(runner.invoke(train_app, [str(shards), "--out", str(run), *TRAIN]),
                          str(run / "last.pt"), "no space left on the device", "MiB free", "MiB more needed")
-    assert len(out.strip().splitlines()) == 1
+    assert len(message_lines(out)) == 1
     assert not list(run.glob(".*tmp*")) and not (run / "last.pt").exists()
 
 
@@ -230,7 +236,7 @@ def test_dataloader_worker_error_is_one_line_naming_the_file(tmp_path):
     victim.write_bytes(bytes(data))
     result = runner.invoke(train_app, [str(shards), "--out", str(tmp_path / "r"), *TRAIN, "--workers", "1"])
     out = one_line_error(result, str(victim))
-    assert "Original Traceback" not in out and len(out.strip().splitlines()) == 1
+    assert "Original Traceback" not in out and len(message_lines(out)) == 1
     assert not (tmp_path / "r" / "last.pt").exists() and not list((tmp_path / "r").glob(".*tmp*"))
 
 
@@ -378,7 +384,7 @@ def test_full_disk_during_predict(synth, tmp_path, monkeypatch):
     monkeypatch.setattr(schemas.atomic, "_fsync", full)
     out = one_line_error(_predict(ckpt, base / "shards", pred), "no space left on the device", "MiB free",
                          str(pred / ".lcps-predict-"))
-    assert len(out.strip().splitlines()) == 1
+    assert len(message_lines(out)) == 1
     assert list(pred.iterdir()) == []  # no staging folder, no temporary file
 
 
@@ -414,7 +420,7 @@ def test_full_disk_during_prep_names_the_file_and_leaves_no_temporary(tmp_path, 
 
     monkeypatch.setattr(os, "fsync", full_after_two)
     text = one_line_error(_prep(root, out), str(out), ".parquet", "no space left on the device", "MiB free")
-    assert len(text.strip().splitlines()) == 1
+    assert len(message_lines(text)) == 1
     assert not [p for p in out.rglob("*") if ".tmp" in p.name] and not (out / "manifest.json").exists()
     monkeypatch.setattr(os, "fsync", real)
     assert _prep(root, out).exit_code == 0  # space back: the run resumes and finishes

@@ -23,6 +23,12 @@ runner = CliRunner()
 TRAIN = ["--preset", "tiny", "--batch-size", "1", "--set", "log_every=1", "--no-progress", "--threads", "1"]
 
 
+def message_lines(out: str) -> list[str]:
+    """The output's lines other than a training run's own log lines (``train step ...`` / ``val step ...``,
+    printed every log_every steps when there is no progress bar)."""
+    return [line for line in out.strip().splitlines() if not line.startswith(("train step ", "val step "))]
+
+
 def one_line_error(result, *needles: str) -> str:
     """Exit 1, no traceback, every needle in the output; returns the output."""
     assert result.exit_code == 1, result.output
@@ -68,7 +74,7 @@ def test_checkpoint_payload_runs_in_no_command(shards, tmp_path):
     }
     for name, (app, args) in calls.items():
         out = one_line_error(runner.invoke(app, args), str(bad), "refused", "'exec'")
-        assert len(out.strip().splitlines()) == 1, name
+        assert len(message_lines(out)) == 1, name
         assert not marker.exists(), f"{name} ran the checkpoint's code"
     run = tmp_path / "run"
     assert runner.invoke(train_app, [str(shards), "--out", str(run), "--max-steps", "2", "--stop-after", "1",
@@ -127,8 +133,7 @@ def test_a_step_that_makes_weights_non_finite_stops_before_saving_them(shards, t
     result = runner.invoke(train_app, [str(shards), "--out", str(run), "--max-steps", "4",
                                        "--set", "checkpoint_every=1", *TRAIN])
     out = one_line_error(result, "step 3", "NaN/inf", "stopped without saving them", f"{run / 'last.pt'} holds step 2")
-    # One error line after the run's own log lines (one per log_every step without a progress bar).
-    assert len([line for line in out.strip().splitlines() if not line.startswith("train step")]) == 1
+    assert len(message_lines(out)) == 1
     state = load_checkpoint(run / "last.pt")  # refuses non-finite weights: last.pt holds what the message says
     assert state["step"] == 2
 
@@ -143,7 +148,7 @@ def test_numbers_out_of_range_are_one_line_and_threads_are_capped(shards, tmp_pa
         if flag != "--max-steps":
             args += ["--max-steps", "1"]
         out = one_line_error(runner.invoke(train_app, args), needle)
-        assert "corrupt" not in out and len(out.strip().splitlines()) == 1
+        assert "corrupt" not in out and len(message_lines(out)) == 1
     assert not (tmp_path / "r").exists()
     ckpt = write_untrained_checkpoint(tmp_path / "m.pt", nuscenes_class_info())
     result = runner.invoke(eval_app, ["shards", str(ckpt), str(shards), "--device", "cpu", "--no-progress",
@@ -160,7 +165,7 @@ def test_lcps_convert_is_under_the_error_wrapper_and_never_writes_over_its_input
     torch.save({"state_dict": {"w": torch.eye(3).to_sparse()}}, sparse)
     out = one_line_error(runner.invoke(convert_app, ["official", str(sparse), "--dataset", "nuscenes", "--out",
                                                      str(tmp_path / "c.pt")]), str(sparse), "not dense")
-    assert len(out.strip().splitlines()) == 1
+    assert len(message_lines(out)) == 1
 
     before = sparse.read_bytes()
     one_line_error(runner.invoke(convert_app, ["official", str(sparse), "--dataset", "nuscenes", "--out", str(sparse)]),
@@ -184,7 +189,7 @@ def test_lcps_convert_is_under_the_error_wrapper_and_never_writes_over_its_input
     out = one_line_error(runner.invoke(convert_app, ["official", str(sparse), "--dataset", "nuscenes", "--out",
                                                      str(tmp_path / "new.pt")]),
                          str(tmp_path / "new.pt"), "no space left on the device", "MiB free", "MiB more needed")
-    assert len(out.strip().splitlines()) == 1
+    assert len(message_lines(out)) == 1
 
 
 def test_eval_out_is_never_an_input_and_never_an_existing_file_without_overwrite(shards, tmp_path):
