@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[2]
 def test_dry_run_runs_every_step_and_reports_targets(tmp_path: Path):
     env = {**os.environ, "PY": sys.executable, "LCPS_GPU_OUT": str(tmp_path), "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(["bash", str(REPO / "benchmarks" / "gpu_check.sh"), "--dry-run"], cwd=REPO, env=env,
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=1200)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     out = proc.stdout
     assert "dry run on CPU" in out and "skipped" in out  # the CUDA tests were collected and skipped

@@ -218,7 +218,8 @@ def test_full_disk_on_checkpoint_save(tmp_path, monkeypatch):
     monkeypatch.setattr(schemas.atomic, "_fsync", full_after_config)
     out = one_line_error(runner.invoke(train_app, [str(shards), "--out", str(run), *TRAIN]),
                          str(run / "last.pt"), "no space left on the device", "MiB free", "MiB more needed")
-    assert len(out.strip().splitlines()) == 1
+    # The error is one line (after the --no-progress log lines of the steps before it).
+    assert len([line for line in out.strip().splitlines() if not line.startswith("train step")]) == 1
     assert not list(run.glob(".*tmp*")) and not (run / "last.pt").exists()
 
 
