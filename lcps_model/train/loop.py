@@ -105,7 +105,6 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
     events = TensorBoardLog(run_dir / "tensorboard") if tensorboard else None  # a missing extra fails here
     owns_group = not torch.distributed.is_initialized()
     ctx = init_distributed(device)
-    check_precision(cfg.precision, ctx.device)
     bars = progress and sys.stderr.isatty()
     lines = not bars if log_lines is None else log_lines
     # Training draws (DropBlock, dropout) come from torch's global RNG: seed it from the run's seed
@@ -113,6 +112,7 @@ def train(cfg: TrainConfig, train_folder: str | os.PathLike, run_dir: str | os.P
     # resumed run restores the saved state inside the fork.
     devices = [ctx.device.index or 0] if ctx.device.type == "cuda" else []
     try:
+        check_precision(cfg.precision, ctx.device)
         with torch.random.fork_rng(devices=devices):
             torch.manual_seed(cfg.seed)
             return _train(cfg, Path(train_folder), run_dir, None if val_folder is None else Path(val_folder), resume,
