@@ -22,23 +22,9 @@ from lcps_model.data.testing import write_tiny_shards
 from lcps_model.train.testing import write_untrained_checkpoint
 from schemas.classes import nuscenes_class_info
 
+from .cli_checks import message_lines, one_line_error
+
 runner = CliRunner()
-
-
-def message_lines(out: str) -> list[str]:
-    """The output's lines other than a training run's own log lines (``train step ...`` / ``val step ...``,
-    printed every log_every steps when there is no progress bar)."""
-    return [line for line in out.strip().splitlines() if not line.startswith(("train step ", "val step "))]
-
-
-def one_line_error(result, *needles: str) -> str:
-    """Exit 1, no traceback (printed or escaped), every needle in the message; returns the output."""
-    assert result.exit_code == 1, result.output
-    assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
-    assert "Traceback" not in result.output
-    for needle in needles:
-        assert needle in result.output, (needle, result.output)
-    return result.output
 
 
 def _corrupt_npz(path: Path) -> None:

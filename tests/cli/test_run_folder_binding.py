@@ -19,19 +19,11 @@ from lcps_model.data.testing import write_tiny_shards
 from lcps_model.train.testing import write_untrained_checkpoint
 from schemas.classes import nuscenes_class_info
 
+from .cli_checks import one_line_error
+
 runner = CliRunner()
 TRAIN = ["--preset", "tiny", "--max-steps", "3", "--batch-size", "1", "--set", "log_every=1", "--no-progress",
          "--threads", "1"]
-
-
-def one_line_error(result, *needles: str) -> str:
-    """Exit 1, no traceback, every needle in the output; returns the output."""
-    assert result.exit_code == 1, result.output
-    assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
-    assert "Traceback" not in result.output
-    for needle in needles:
-        assert needle in result.output, (needle, result.output)
-    return result.output
 
 
 def _started_run(tmp_path: Path, shards: Path, *extra: str) -> Path:

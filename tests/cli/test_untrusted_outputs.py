@@ -22,17 +22,9 @@ from lcps_model.data.testing import write_tiny_shards
 from lcps_model.train.testing import write_untrained_checkpoint
 from schemas.classes import nuscenes_class_info
 
+from .cli_checks import one_line_error
+
 runner = CliRunner()
-
-
-def one_line_error(result, *needles: str) -> str:
-    """Exit 1, no traceback, every needle in the output; returns the output."""
-    assert result.exit_code == 1, result.output
-    assert result.exception is None or isinstance(result.exception, SystemExit), repr(result.exception)
-    assert "Traceback" not in result.output
-    for needle in needles:
-        assert needle in result.output, (needle, result.output)
-    return result.output
 
 
 def _tree(folder: Path) -> dict[str, bytes]:
