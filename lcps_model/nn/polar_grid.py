@@ -1,6 +1,5 @@
 """Polar-cell arithmetic of the cylindrical grid, in one place: points to (rho, phi, z), continuous
-cell coordinates, integer cells, the clipped BEV coordinates of the instance targets, and the
-circular phi difference (docs/design.md, Network, Voxels).
+cell coordinates, integer cells, and the circular phi difference (docs/design.md, Network, Voxels).
 
 Cell ``i`` along an axis spans ``[min + i * size, min + (i + 1) * size)`` with ``size = (max - min) /
 cells``; points outside the range are clipped into the border cells, for the voxels and the targets
@@ -138,24 +137,6 @@ def point_cells(xyz: Tensor, grid: GridConfig) -> PointCells:
         ``PointCells`` on the device of ``xyz``; ``xyz`` is not modified.
     """
     return _ARITHMETIC[grid.arithmetic](xyz, grid)
-
-
-def bev_cells(xyz: Tensor, grid: GridConfig) -> Tensor:
-    """Continuous BEV cell coordinates of points.
-
-    Args:
-        xyz: (N, 3) float32, LiDAR frame, metres.
-        grid: the cylindrical grid.
-
-    Returns:
-        (N, 2) float32 (rho, phi) in cell units, clipped into ``[0, R) x [0, P)`` in float64 as the
-        voxels clip out-of-range points into the border cells (the float32 cast may round the top
-        edge up to R or P; the instance targets clamp again).
-    """
-    c = continuous_cells(to_polar(xyz), grid)
-    r = c[:, 0].clamp(0.0, math.nextafter(grid.shape[0], 0.0))
-    a = c[:, 1].clamp(0.0, math.nextafter(grid.shape[1], 0.0))
-    return torch.stack([r, a], dim=1).float()
 
 
 def wrap_phi(delta: Tensor, num_phi: int) -> Tensor:

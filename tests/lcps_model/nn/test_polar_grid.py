@@ -7,7 +7,7 @@ import math
 import torch
 
 from lcps_model.nn.config import GridConfig
-from lcps_model.nn.polar_grid import bev_cells, cell_centres, cell_index, to_polar
+from lcps_model.nn.polar_grid import cell_centres, cell_index, to_polar
 
 GRID = GridConfig(shape=(10, 4, 2), rho_range=(0.0, 10.0), phi_range=(-math.pi, math.pi), z_range=(-1.0, 1.0))
 
@@ -26,12 +26,3 @@ def test_cells_clip_into_the_border_and_centres_sit_mid_cell():
     index = cell_index(polar, GRID)
     assert index.tolist() == [[5, 2, 1], [9, 0, 0]]
     assert torch.allclose(cell_centres(index[:1], GRID), torch.tensor([[5.5, math.pi / 4, 0.5]], dtype=torch.float64))
-
-
-def test_bev_cells_are_continuous_and_clipped_below_the_grid_size():
-    cells = bev_cells(torch.tensor([[2.5, 0.0, 0.0], [50.0, 0.0, 0.0]]), GRID)
-    assert cells.dtype == torch.float32
-    assert torch.allclose(cells[0], torch.tensor([2.5, 2.0]))
-    # clipped below R in float64; the float32 cast may round the top edge up to R itself
-    assert cells[1, 0] == torch.tensor(math.nextafter(10.0, 0.0), dtype=torch.float64).float()
-    assert float(bev_cells(torch.tensor([[-50.0, 1e-3, 0.0]]), GRID)[0, 1]) < 4.0
